@@ -162,9 +162,13 @@ def test_ids_stable_once_settled(online_run, paper_situations, modality):
           f"runs with any {sum(1 for r in relabeled if r)}/125")
     j = MODALITIES.index(modality)
     truth = np.array([s["truth"][j] for s in paper_situations])
+    assert_ids_stable_once_settled([labels[modality] for _, labels in history], truth, modality)
+
+
+def assert_ids_stable_once_settled(history: list, truth: np.ndarray, modality: str) -> None:
+    """``history``: one modality's percept IDs after each situation (the store grows)."""
     named: dict[int, list[set]] = {}
-    for _, labels in history:
-        ids = labels[modality]
+    for ids in history:
         t = truth[: len(ids)]
         for pid in np.unique(ids[ids >= 0]):
             values, counts = np.unique(t[ids == pid], return_counts=True)

@@ -24,7 +24,9 @@ from services.clustering.state import SNAPSHOT_NAME, ClusteringState
 
 N = 90
 #: Full runs below 25 percepts, then incremental steps, refitted at +25 % (31, 39, 49, 62, 78 ... percepts).
-SETTINGS = {"full_below": 25, "refit_growth": 0.25}
+SETTINGS = {"full_below": 25, "refit_growth": 0.25,
+            # A wide eps hysteresis: its memory of the last cut must be restored too.
+            "hysteresis_z": 4.0}
 #: Small, so that most restarts replay a few logged situations after the snapshot.
 CHECKPOINT = 4
 #: Situations run after each restore of the every-k test (the chained test runs them all).
@@ -153,7 +155,7 @@ def test_without_a_usable_snapshot_ids_still_continue(sits, uninterrupted, tmp_p
             (d / SNAPSHOT_NAME).unlink()
             eng = engine()
         else:
-            eng = ClusteringEngine(default_configs(**SETTINGS, stickiness=0.0))
+            eng = ClusteringEngine(default_configs(**{**SETTINGS, "hysteresis_z": 0.0}))
         caplog.clear()
         with caplog.at_level("WARNING", logger="groundling.clustering.state"):
             assert ClusteringState(d).load(eng) == k

@@ -2,8 +2,8 @@
 frames through the perception pipeline, the teleoperated joint streams through the actions core
 (``experiments.paper.extract_features``), then the clustering core with its defaults, online.
 
-The extracted features are cached in pytest's cache directory (rendering costs about a second a
-frame on the shared machine); delete ``.pytest_cache`` to recompute them.
+The extracted features are cached in pytest's cache directory under a name that follows the code
+(``experiments.paper.cached_features``; rendering costs about a second a frame on the shared machine).
 """
 
 from __future__ import annotations
@@ -23,34 +23,29 @@ SEED = 0
 
 @pytest.fixture(scope="module")
 def scenario_features(request):
+    # The same cache as the experiment's tests: named after the code that makes the features.
     scenario = scenario_mod.Scenario(SEED)
-    # The cache name carries what the features depend on: the colour histogram's length and the
-    # table-frame size (perception's extent) in the objects.
-    from services.perception.color import N_BINS
-
-    cache = request.config.cache.mkdir("clustering-scenario") / f"features-seed{SEED}-color{N_BINS}-sized.npz"
-    if cache.exists():
-        try:
-            return scenario, paper.load_features(cache, SEED)
-        except (ValueError, KeyError, OSError):
-            pass
-    features = paper.extract_features(scenario, workers=2)
-    paper.save_features(cache, SEED, features)
-    return scenario, features
+    return scenario, paper.cached_features(scenario, request.config.cache.mkdir("simulated-features"), workers=2)
 
 
 def cluster_online(scenario, features):
     """Feed the situations in scenario order; per situation the store index of its first object
-    (perception lists the largest first) and the truth."""
+    (perception lists the largest first), the truth, the number of relabeled earlier situations
+    and, per modality, each situation's percept ID as it stood after every run."""
     engine = ClusteringEngine()
     first_object, truth, relabeled = [], [], []
+    history = {m: [] for m in MODALITIES}
     for sit, feat in zip(scenario, features):
         r = engine.add_situation(sit.situation, feat.objects or None, feat.action)
         rec = engine.situations[-1]
         first_object.append(rec.shape[0] if rec.shape else -1)
         truth.append((sit.shape, sit.color, sit.action))
         relabeled.append(len(r.relabeled))
-    return engine, np.array(first_object), np.array(truth), relabeled
+        for m in MODALITIES:
+            labels = engine.labels(m)
+            history[m].append(labels.copy() if m == "action" else
+                              np.where(np.array(first_object) >= 0, labels[np.array(first_object)], -1))
+    return engine, np.array(first_object), np.array(truth), relabeled, history
 
 
 @pytest.fixture(scope="module")
@@ -68,27 +63,35 @@ def ari_of(engine, first_object, truth, modality):
 
 
 # Measured on this output (docs/clustering.md): the VFH of a box, book or toy car changes with the
-# side it shows, and perception splits bottles and cars into two segments in about a third of the
-# frames.
-# Shape = VFH + table-frame size reaches 0.912: a mug's handle is seen in some frames and not in
-# others (hidden behind the mug, or cut off by the crease test), so its long side is 12 or 8 cm
-# and the cups form two clusters (13 and 12). See docs/clustering.md.
-SHAPE_GAP = "the mug's handle seen or not: two cup clusters (ARI 0.912)"
-
-
-@pytest.mark.parametrize("modality", [
-    pytest.param("shape", marks=pytest.mark.xfail(strict=True, reason=SHAPE_GAP)),
-    "color",
-    "action",
-])
+# side it shows, so the shape modality leans on the table-frame size; a mug's handle, seen in some
+# frames and hidden in others, would make two cup sizes, so perception leaves thin parts out of
+# the horizontal sides (services/perception/table_size.py).
+@pytest.mark.parametrize("modality", ["shape", "color", "action"])
 def test_clusters_match_the_true_percepts(clustered, modality):
-    engine, first_object, truth, relabeled = clustered
+    engine, first_object, truth, relabeled, _ = clustered
     score = ari_of(engine, first_object, truth, modality)
     info = engine.modalities[modality].fit_info
     print(f"{modality}: ARI {score:.3f} on the simulator's 125 situations (eps {info.eps:.3f}, {info.reason}, "
           f"min_samples {info.min_samples}, dim {info.dimension}); relabeled earlier situations: "
           f"total {sum(relabeled)}, max {max(relabeled)} per run")
     assert score >= 0.95
+
+
+# Measured (scenario seed 0, defaults): the action ID that named "lift up" from situation 14 on
+# names only "move" at situation 37, when the lift-up percepts leave its cluster for one run and
+# the overlap rule hands the ID to the part left (docs/clustering.md). Shape and colour hold.
+ACTION_ID_FLIP = "an early action ID passes to 'move' for one run at situation 37 (docs/clustering.md)"
+
+
+@pytest.mark.parametrize("modality", [
+    "shape", "color", pytest.param("action", marks=pytest.mark.xfail(strict=True, reason=ACTION_ID_FLIP))])
+def test_ids_stay_with_their_percept_once_settled(clustered, modality):
+    """No ID names another true percept once it has named one for 10 situations (the rule of
+    ``test_clustering_accuracy.test_ids_stable_once_settled``, here on the simulator's output)."""
+    from test_clustering_accuracy import assert_ids_stable_once_settled
+
+    _, _, truth, _, history = clustered
+    assert_ids_stable_once_settled(history[modality], truth[:, MODALITIES.index(modality)], modality)
 
 
 def test_every_action_percept_is_clustered(clustered):

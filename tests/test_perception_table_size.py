@@ -62,3 +62,41 @@ def test_a_piece_of_the_main_colour_joins_but_a_part_of_another_colour_does_not(
     mixed = 0.5 * red + 0.5 * blue                     # a two-coloured box: red is not its main part
     assert not part_of(red, 0.4 * red + 0.6 * blue, 900, 1500, cfg)
     assert part_of(red, mixed, 900, 1500, cfg) == (0.5 >= cfg.colour_similarity)
+
+
+def _visible_surface(mesh, camera, n, rng_seed=0):
+    """Points of ``mesh`` whose normal faces ``camera`` (self-occlusion is ignored)."""
+    import open3d as o3d
+
+    mesh.compute_vertex_normals()
+    o3d.utility.random.seed(rng_seed)
+    cloud = mesh.sample_points_uniformly(n, use_triangle_normal=True)
+    p, nrm = np.asarray(cloud.points), np.asarray(cloud.normals)
+    return p[np.einsum("ij,ij->i", camera - p, nrm) > 0]
+
+
+def test_a_mug_handle_does_not_count_in_the_sides_but_a_thin_object_keeps_its_length() -> None:
+    import open3d as o3d
+
+    camera = np.array([-0.6, -0.6, 0.8])
+    plane = np.array([0.0, 0.0, 1.0, 0.0])
+    # The simulator's mug: a cylinder 8.2 cm wide, 9.5 cm tall, a ring handle (tube 1.6 cm) on +x.
+    body = o3d.geometry.TriangleMesh.create_cylinder(0.041, 0.095, 60, 8).translate((0, 0, 0.0475))
+    handle = o3d.geometry.TriangleMesh.create_torus(0.03, 0.008, 40, 16)
+    handle.rotate(handle.get_rotation_matrix_from_xyz((np.pi / 2, 0.0, 0.0)), center=(0, 0, 0))
+    handle.translate((0.041 + 0.012, 0.0, 0.095 * 0.52))
+    handle_facing = 0.0
+    for yaw in np.deg2rad([0.0, 60.0, 120.0]):   # the handle to the side, half-turned, away
+        rot = body.get_rotation_matrix_from_xyz((0.0, 0.0, yaw))
+        mug = (o3d.geometry.TriangleMesh(body) + o3d.geometry.TriangleMesh(handle)).rotate(rot, center=(0, 0, 0))
+        p = _visible_surface(mug, camera, 20000)
+        with_handle = table_size(p, plane, ignore_thin_parts=False)
+        size = table_size(p, plane)
+        handle_facing = max(handle_facing, with_handle[0])
+        assert size[0] == pytest.approx(0.082, abs=0.01), (np.rad2deg(yaw), size, with_handle)
+        assert size[2] == pytest.approx(0.095, abs=2e-3)
+    assert handle_facing > 0.11   # the handle counted, the mug would be 12 cm long
+    # A pen lying on the table is all thin: it keeps its length.
+    pen = o3d.geometry.TriangleMesh.create_cylinder(0.004, 0.14, 20, 20)
+    pen.rotate(pen.get_rotation_matrix_from_xyz((0.0, np.pi / 2, 0.0)), center=(0, 0, 0)).translate((0, 0, 0.004))
+    assert table_size(_visible_surface(pen, camera, 5000), plane)[0] == pytest.approx(0.14, abs=5e-3)

@@ -143,7 +143,7 @@ class Embedding:
     max_components: int = 10
     fit_rows: int = 20000
     groups: tuple | None = None
-    vfh_weight: float = 0.1
+    vfh_weight: float = 0.2
 
     def fit(self, x: np.ndarray) -> "Embedding":
         """Fit the scaling and the PCA on ``x`` of shape (n, d)."""

@@ -50,7 +50,7 @@ class ModalityConfig:
         None: ``round(ln n)`` clipped to ``[2, 2 dim]``.
     variance, max_components :
         PCA: kept variance fraction and maximum dimension.
-    min_silhouette, max_clusters :
+    min_silhouette, max_clusters, hysteresis_z :
         The eps rule's settings (:func:`~services.clustering.parameters.choose_eps`).
     strategy : {"incremental", "full"}
     full_below : int
@@ -64,13 +64,13 @@ class ModalityConfig:
 
     kind: str = HISTOGRAM
     groups: tuple | None = None
-    vfh_weight: float = 0.1
+    vfh_weight: float = 0.2
     eps: float | None = None
     min_samples: int | None = None
     variance: float = 0.95
     max_components: int = 10
     min_silhouette: float = 0.25
-    stickiness: float = 0.05
+    hysteresis_z: float = 2.0
     max_clusters: int = 40
     strategy: str = "incremental"
     full_below: int = 300
@@ -175,7 +175,7 @@ class ModalityClusterer:
             choice = choose_eps(z, m, min_silhouette=c.min_silhouette, max_clusters=c.max_clusters,
                                 dense_limit=c.dense_limit, distances=d,
                                 previous_clusters=self.fit_info.clusters or None,
-                                stickiness=c.stickiness)
+                                hysteresis_z=c.hysteresis_z)
             eps, reason, score = choice.eps, choice.reason, choice.score
         self._embedding = emb
         self._dbscan = IncrementalDBSCAN.fit(z, eps, m, distances=d)

@@ -22,10 +22,15 @@ clusters. Each of the last ``max_clusters`` candidates is scored by the
 times the share of percepts that are core (so that a cut leaving most
 percepts as noise does not win by keeping only the tightest ones); the best
 scoring candidate is ``eps``. Edges that attach small groups (outliers) are
-never candidates, so a far outlier cannot pull ``eps`` up. Hysteresis: when
-the cut with the previous fit's number of clusters scores within
-``stickiness`` (0.05) of the best, it is kept, so that the clustering does
-not flip between two nearly equal cuts from one situation to the next.
+never candidates, so a far outlier cannot pull ``eps`` up. Hysteresis: the
+cut with the previous fit's number of clusters is kept unless the best cut is
+*significantly* better — its score higher by more than ``hysteresis_z`` (2)
+standard errors of the paired per-percept difference (each percept's
+silhouette, 0 for noise, under both cuts) — so that the clustering does not
+flip between two cuts the data cannot tell apart, yet follows the data once
+they can. (A fixed margin of 0.05 was used first: it held a cut chosen on the
+first 30 percepts for the whole run, merging cups and boxes on the
+simulator's frames.)
 
 * If no candidate scores above ``min_silhouette`` (default 0.25, the level
   below which Kaufman & Rousseeuw 1990 call a partition "no substantial
@@ -155,7 +160,13 @@ def mutual_reachability_mst(x: np.ndarray, min_samples: int,
 
 
 def silhouette(d: np.ndarray, labels: np.ndarray) -> float:
-    """Mean silhouette coefficient (Rousseeuw 1987) from a distance matrix.
+    """Mean silhouette coefficient (Rousseeuw 1987) from a distance matrix: the mean of
+    :func:`silhouette_values`."""
+    return float(silhouette_values(d, labels).mean())
+
+
+def silhouette_values(d: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Silhouette coefficient of every point (Rousseeuw 1987) from a distance matrix.
 
     The same value as ``sklearn.metrics.silhouette_score(d, labels,
     metric="precomputed")`` (a point alone in its cluster scores 0), without
@@ -167,6 +178,10 @@ def silhouette(d: np.ndarray, labels: np.ndarray) -> float:
     ----------
     d : ndarray of shape (n, n)
     labels : ndarray of shape (n,), at least two distinct values
+
+    Returns
+    -------
+    s : ndarray of shape (n,), in [-1, 1]
     """
     _, inv = np.unique(labels, return_inverse=True)
     k = inv.max() + 1
@@ -181,8 +196,7 @@ def silhouette(d: np.ndarray, labels: np.ndarray) -> float:
     b = mean_other.min(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         s = (b - a) / np.maximum(a, b)
-    s = np.where((own > 1) & np.isfinite(s), s, 0.0)
-    return float(s.mean())
+    return np.where((own > 1) & np.isfinite(s), s, 0.0)
 
 
 def _prim(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -263,7 +277,7 @@ def _kruskal_merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarra
 def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, max_clusters: int = 40,
                dense_limit: int = 2500, distances: np.ndarray | None = None,
                silhouette_sample: int = 600, previous_clusters: int | None = None,
-               stickiness: float = 0.05) -> EpsChoice:
+               hysteresis_z: float = 2.0) -> EpsChoice:
     """DBSCAN radius at the best separated cut of the cluster tree (module doc).
 
     Parameters
@@ -279,7 +293,13 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
         See :func:`mutual_reachability_mst`.
     silhouette_sample : int
         Beyond this many core points the silhouette is computed on a seeded
-        random sample of them.
+        random sample of them (the same random order for every cut, so that
+        the cuts are compared on the same percepts).
+    previous_clusters : int or None
+        The number of clusters of the previous fit (hysteresis).
+    hysteresis_z : float
+        Standard errors by which the best cut must beat the previous number
+        of clusters' cut to replace it; 0 turns the hysteresis off.
 
     Returns
     -------
@@ -301,7 +321,9 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
     snapshots = _kruskal_merges(n, rows, cols, order, min_samples, max_clusters)
     if not snapshots:
         return EpsChoice(max(float(levels[0]) * 0.5, _MIN_EPS), 0.0, "no-structure")
-    rng = np.random.default_rng(0)
+    # One seeded order for every cut: a sampled cut scores the first core points in it.
+    rank = np.empty(n, dtype=np.int64)
+    rank[np.random.default_rng(0).permutation(n)] = np.arange(n)
     best_score, best_eps, best_k = -np.inf, None, 0
     scored = []
     for pos, roots in snapshots:
@@ -315,26 +337,33 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
             continue
         idx = np.flatnonzero(is_core)
         if len(idx) > silhouette_sample:
-            pick = np.sort(rng.choice(len(idx), silhouette_sample, replace=False))
-            idx, labels = idx[pick], labels[pick]
+            keep = np.sort(np.argsort(rank[idx], kind="stable")[:silhouette_sample])
+            idx, labels = idx[keep], labels[keep]
             if len(np.unique(labels)) < 2:
                 continue
         if distances is not None:
-            sil = silhouette(distances[np.ix_(idx, idx)], labels)
+            sil = silhouette_values(distances[np.ix_(idx, idx)], labels)
         else:
-            sil = silhouette(squareform(pdist(x[idx])), labels)
-        score = float(sil) * float(is_core.mean())
+            sil = silhouette_values(squareform(pdist(x[idx])), labels)
+        score = float(sil.mean()) * float(is_core.mean())
         k = len(np.unique(labels))
-        scored.append((score, eps, k))
+        # Per percept: its silhouette, 0 as noise, NaN when a sampled cut did not score it.
+        values = np.where(is_core, np.nan, 0.0)
+        values[idx] = sil
+        scored.append((score, eps, k, values))
         if score > best_score:
             best_score, best_eps, best_k = score, eps, k
-    if previous_clusters is not None and best_eps is not None:
-        # Hysteresis: keep the previous number of clusters while its cut scores nearly as well.
+    if previous_clusters is not None and best_eps is not None and best_k != previous_clusters:
+        # Hysteresis: keep the previous number of clusters unless the best cut is significantly better.
         same = [c for c in scored if c[2] == previous_clusters]
         if same:
-            keep = max(same)
-            if keep[0] >= best_score - stickiness and keep[0] > min_silhouette:
-                best_score, best_eps, best_k = keep
+            keep = max(same, key=lambda c: c[0])
+            best_values = next(c[3] for c in scored if c[1] == best_eps)
+            diff = best_values - keep[3]
+            diff = diff[np.isfinite(diff)]
+            margin = hysteresis_z * float(diff.std(ddof=1)) / np.sqrt(len(diff)) if len(diff) > 1 else 0.0
+            if best_score - keep[0] <= margin and keep[0] > min_silhouette:
+                best_score, best_eps, best_k = keep[0], keep[1], keep[2]
     if best_eps is None or best_score <= min_silhouette:
         top = float(levels[snapshots[-1][0]])
         return EpsChoice(max(top * 1.01, _MIN_EPS), max(best_score, 0.0), "one-structure")

@@ -13,14 +13,41 @@ The table plane gives the vertical; in it:
   orientations (pooled in quarter-degree steps). Only what the camera sees is measured: the side of an object turned face-on may
   come out shorter than it is (its top face seen at a grazing angle), the long side and the height
   are the reliable ones.
+
+**Thin parts** — a mug's handle, a strap, a cable — do not count in the two horizontal sides: a
+handle is seen in some views and hidden behind its mug in others, and with it the mug's long side
+jumps from 8 to 12 cm (two size clusters for one shape, measured on the simulator's 125 frames). A
+point is in a thin part when its neighbourhood of ``THIN_RADIUS`` is a line rather than a surface:
+the linearity ``(l1 - l2) / l1`` of the neighbourhood's covariance eigenvalues ``l1 >= l2 >= l3``
+(Demantké et al. 2011) is above ``THIN_LINEARITY``. The height counts every point (a bottle's neck
+is thin too, and its top is the bottle's height). An object that is mostly thin (a pen) keeps all
+its points.
 """
 from __future__ import annotations
 
 import numpy as np
+import open3d as o3d
 from scipy.spatial import ConvexHull, QhullError
 
 ORIENTATION_STEP = np.deg2rad(0.25)
 """Radians between the rectangle orientations tried."""
+
+THIN_RADIUS = 0.025
+"""Metres: the neighbourhood whose shape tells a thin part from a surface (a mug handle's tube is
+1.6 cm across; a neighbourhood must be wider than it to see the line)."""
+
+THIN_LINEARITY = 0.65
+"""Linearity above which a neighbourhood is a line. Measured on the simulator's 125 frames:
+0.8 leaves 11 of 25 mugs with part of the handle (9.6-12.2 cm); 0.65 all 25 at 7.5-9.1 cm; 0.5
+starts to eat the edges of every object (boxes 7 % shorter)."""
+
+THIN_VOXEL = 0.008
+"""Metres: the linearity is computed on voxel centroids of this size, each point taking its
+voxel's value; at the Kinect's 2-3 mm point spacing this is 4-8 times fewer neighbourhoods for
+the same answer (measured: the same 25 mug sizes within 0.3 cm as with every point)."""
+
+MOSTLY_THIN = 0.5
+"""An object with more than this share of its points in thin parts keeps them all."""
 
 
 def plane_basis(normal: np.ndarray) -> np.ndarray:
@@ -56,7 +83,44 @@ def min_area_rectangle(xy: np.ndarray) -> np.ndarray:
     return np.array([max(w[k], l[k]), min(w[k], l[k])])
 
 
-def table_size(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
+def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: float = THIN_LINEARITY,
+                   voxel: float = THIN_VOXEL) -> np.ndarray:
+    """Which points lie on a thin part of the object (a handle, a strap), not on a surface.
+
+    Parameters
+    ----------
+    points : ndarray of shape (n, 3), metres
+    radius : float
+        Metres, the neighbourhood (of voxel centroids) whose covariance is taken.
+    linearity : float
+        A neighbourhood with ``(l1 - l2) / l1`` above this is a line.
+    voxel : float
+        Metres, the voxel size the neighbourhoods are computed on.
+
+    Returns
+    -------
+    thin : ndarray of bool, shape (n,)
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) < 3:
+        return np.zeros(len(p), dtype=bool)
+    cell = np.floor((p - p.min(axis=0)) / voxel).astype(np.int64)
+    dims = cell.max(axis=0) + 1
+    # One integer per voxel: a 1-D unique is many times faster than np.unique(axis=0).
+    _, voxel_of, count = np.unique((cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2],
+                                   return_inverse=True, return_counts=True)
+    voxel_of = voxel_of.ravel()
+    centroid = np.zeros((len(count), 3))
+    np.add.at(centroid, voxel_of, p)
+    centroid /= count[:, None]
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centroid))
+    cloud.estimate_covariances(o3d.geometry.KDTreeSearchParamRadius(radius))
+    l = np.linalg.eigvalsh(np.asarray(cloud.covariances))  # ascending: l3, l2, l1
+    line = (l[:, 2] - l[:, 1]) > linearity * np.maximum(l[:, 2], 1e-18)
+    return line[voxel_of]
+
+
+def table_size(points: np.ndarray, plane: np.ndarray, ignore_thin_parts: bool = True) -> np.ndarray:
     """Extent of an object in the table's frame.
 
     Parameters
@@ -65,17 +129,24 @@ def table_size(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
         The object's points (finite).
     plane : ndarray of shape (4,)
         The table ``[a, b, c, d]``, unit normal pointing up (to the sensor's side).
+    ignore_thin_parts : bool
+        Measure the horizontal sides without the points of thin parts (:func:`thin_part_mask`).
 
     Returns
     -------
     size : ndarray of float64, shape (3,), metres
         ``[long, short, height]``: the horizontal sides of the minimum-area rectangle around the
-        points seen from above (long >= short), and the highest point above the table.
+        points seen from above (long >= short), without thin parts, and the highest point above
+        the table.
     """
     p = np.asarray(points, dtype=np.float64)
     if len(p) == 0:
         return np.zeros(3)
     plane = np.asarray(plane, dtype=np.float64)
     height = float(np.max(p @ plane[:3] + plane[3]))
+    if ignore_thin_parts:
+        body = ~thin_part_mask(p)
+        if body.mean() >= 1.0 - MOSTLY_THIN:
+            p = p[body]
     long, short = min_area_rectangle(p @ plane_basis(plane[:3]).T)
     return np.array([long, short, max(height, 0.0)])
