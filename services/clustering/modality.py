@@ -70,7 +70,7 @@ class ModalityConfig:
     variance: float = 0.95
     max_components: int = 10
     min_silhouette: float = 0.25
-    hysteresis_z: float = 2.0
+    hysteresis_z: float = 0.0
     max_clusters: int = 40
     strategy: str = "incremental"
     full_below: int = 300

@@ -22,15 +22,20 @@ clusters. Each of the last ``max_clusters`` candidates is scored by the
 times the share of percepts that are core (so that a cut leaving most
 percepts as noise does not win by keeping only the tightest ones); the best
 scoring candidate is ``eps``. Edges that attach small groups (outliers) are
-never candidates, so a far outlier cannot pull ``eps`` up. Hysteresis: the
-cut with the previous fit's number of clusters is kept unless the best cut is
-*significantly* better — its score higher by more than ``hysteresis_z`` (2)
-standard errors of the paired per-percept difference (each percept's
-silhouette, 0 for noise, under both cuts) — so that the clustering does not
-flip between two cuts the data cannot tell apart, yet follows the data once
-they can. (A fixed margin of 0.05 was used first: it held a cut chosen on the
-first 30 percepts for the whole run, merging cups and boxes on the
-simulator's frames.)
+never candidates, so a far outlier cannot pull ``eps`` up.
+
+Hysteresis (off by default, ``hysteresis_z`` = 0): when the best cut has
+fewer clusters than the previous fit, the previous number is kept unless the
+coarser cut is *significantly* better — its score higher by more than
+``hysteresis_z`` standard errors of the paired per-percept difference (each
+percept's silhouette, 0 for noise, under both cuts). Off because every
+hysteresis measured cost accuracy on the simulator's frames (docs/clustering.md):
+a fixed margin of 0.05, and the significance rule applied both ways, held a
+coarse cut chosen on the first 20 percepts for the rest of the run (cups and
+boxes in one cluster; after 75 situations, shape and action ARI 0.24 and 0.19
+in one ordering); applied against merges only it kept a sixth colour cluster
+(ARI 0.855). Without it, relabels are more frequent (243 against 188 earlier
+situations per 125-situation run).
 
 * If no candidate scores above ``min_silhouette`` (default 0.25, the level
   below which Kaufman & Rousseeuw 1990 call a partition "no substantial
@@ -277,7 +282,7 @@ def _kruskal_merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarra
 def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, max_clusters: int = 40,
                dense_limit: int = 2500, distances: np.ndarray | None = None,
                silhouette_sample: int = 600, previous_clusters: int | None = None,
-               hysteresis_z: float = 2.0) -> EpsChoice:
+               hysteresis_z: float = 0.0) -> EpsChoice:
     """DBSCAN radius at the best separated cut of the cluster tree (module doc).
 
     Parameters
@@ -353,8 +358,10 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
         scored.append((score, eps, k, values))
         if score > best_score:
             best_score, best_eps, best_k = score, eps, k
-    if previous_clusters is not None and best_eps is not None and best_k != previous_clusters:
-        # Hysteresis: keep the previous number of clusters unless the best cut is significantly better.
+    if previous_clusters is not None and best_eps is not None and best_k < previous_clusters:
+        # Hysteresis against merges only: keep the previous (larger) number of clusters unless the
+        # coarser best cut is significantly better. A split is always taken (the ID rule gives the
+        # old ID to the larger part); resisting splits too locked early coarse cuts in.
         same = [c for c in scored if c[2] == previous_clusters]
         if same:
             keep = max(same, key=lambda c: c[0])
