@@ -110,12 +110,6 @@ def test_grounding_engine_reaches_the_targets_on_true_percepts():
         assert acc["auxiliary"] == 1.0
 
 
-NOT_YET = ("not all reached yet through raw data: shape clusters ARI 0.912, not 0.95 — a mug seen with and without its "
-           "handle forms two size clusters, and a few boxes fall to noise (docs/clustering.md, docs/experiment.md); "
-           "strict, so that this test fails the day it passes and the mark is removed")
-
-
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=NOT_YET)
 def test_reduced_run_reaches_the_papers_targets(reduced_run):
     summary = paper.summarize(reduced_run)
     proposed = summary["proposed"]
@@ -127,6 +121,17 @@ def test_reduced_run_reaches_the_papers_targets(reduced_run):
     for modality in ("shape", "color", "action"):
         assert proposed["60/40"]["accuracy"][modality] >= 0.95, (modality, proposed["60/40"]["accuracy"])
     assert proposed["60/40"]["accuracy"]["auxiliary"] == 1.0
+
+
+def test_ordering_7_whose_action_clusters_split_late_grounds_every_word(features):
+    """In ordering 7 the early action clusters stay merged for about 60 situations; when they
+    split, the relabeled situations' evidence is re-aligned (the learner's ``realign_passes``).
+    Measured without it: 42 correct mappings, three lift-up synonyms judged non-referential."""
+    scenario = Scenario(0)
+    result = paper.run_proposed(scenario, features, paper.orderings(10, 0)[7], scenario.lexicon(),
+                                modes=("refined",))
+    assert result.splits["proposed"]["all"].correct_mappings == 45
+    assert result.splits["proposed"]["all"].false_mappings == 0
 
 
 def test_summary_has_the_contracts_keys_and_curves(reduced_run):

@@ -67,6 +67,7 @@ DEFAULTS: dict[str, dict] = {
         "nonref_threshold": 0.2,
         "max_candidates": 4,
         "null_word": 1.0,
+        "realign_passes": 3,
     },
     "paper": {
         "aux_factor": 2.0,
@@ -128,6 +129,15 @@ class CrossSituationalLearner:
         competes for each percept's unit of evidence like a real word (the dummy word of Fazly,
         Alishahi & Stevenson 2010): a percept in view that nobody talks about is credited to it
         instead of being forced onto the words said. 0 disables it.
+    realign_passes : int, default 3
+        Refined mode: a relabeled situation's evidence is shared out with the alignment of the
+        moment, in which a percept that was just created (a cluster split off) means nothing yet
+        to any word, so its unit goes out almost evenly over the situation's words. Before the
+        next situation is learned, every situation relabeled since is re-aligned this many times
+        (its share taken back and given again), now that its relabeled neighbours have given the
+        new percept a meaning. Measured on the simulator's 10 orderings (docs/grounding.md): one
+        ordering whose early action clusters were merged for 60 situations ended with three
+        lift-up synonyms judged non-referential without it. 0 disables it.
 
     Attributes
     ----------
@@ -160,6 +170,8 @@ class CrossSituationalLearner:
         self._phrases = PhraseLearner(int(self.params["phrase_min_count"]))
         # situation -> (raw units, percept indices, refined evidence contribution or None)
         self._situations: dict[str, tuple[list[int], list[int], tuple | None]] = {}
+        # refined mode: situations relabeled since the last partial_fit, to re-align (in order)
+        self._stale: dict[str, None] = {}
         self._n_situations = 0
         self._cache: dict | None = None
         # refined mode: per-word best score and candidate percepts, refreshed for changed rows only
@@ -307,6 +319,7 @@ class CrossSituationalLearner:
         situation = str(situation)
         if situation in self._situations:
             return False
+        self._realign_stale()
         raw = [self._unit(w) for w in self._raw_units(text, tokens)]
         pids = [self._percept(p) for p in dict.fromkeys(str(p) for p in percepts)]
         if raw:
@@ -353,9 +366,30 @@ class CrossSituationalLearner:
                 self._wp[np.ix_(present, new)] += 1.0
         contrib = self._add_evidence(raw, new) if self._refined else None
         self._situations[str(situation)] = (raw, new, contrib)
+        if self._refined and self.params["realign_passes"] > 0:
+            self._stale[str(situation)] = None
         self._dirty.update(present)
         self._cache = None
         return True
+
+    def _realign_stale(self) -> None:
+        """Refined mode: re-align the situations relabeled since the last situation learned.
+
+        Called at the start of :meth:`partial_fit` only — never from a query — so that the state
+        depends on the sequence of situations and relabels alone (a restart replaying the same
+        log ends in the same state).
+        """
+        if not self._stale:
+            return
+        names = list(self._stale)
+        self._stale.clear()
+        for _ in range(int(self.params["realign_passes"])):
+            for name in names:
+                raw, pids, contrib = self._situations[name]
+                self._remove_evidence(pids, contrib)
+                self._situations[name] = (raw, pids, self._add_evidence(raw, pids))
+                self._dirty.update(dict.fromkeys(raw))
+        self._cache = None
 
     def _add_evidence(self, raw: list[int], pids: list[int]) -> tuple | None:
         """Refined mode: share each percept's unit of evidence over the situation's words.
@@ -649,6 +683,7 @@ class CrossSituationalLearner:
                                                 [contrib[0].tolist(), contrib[1].ravel().tolist(),
                                                  contrib[2].tolist()])
                            for name, (raw, pids, contrib) in self._situations.items()],
+            "stale": list(self._stale),
         }
         if self._refined:
             ei, ej = np.nonzero(self._ev[:nw, :npc])
@@ -697,5 +732,6 @@ class CrossSituationalLearner:
                 contrib = (units, weights, null)
             self._situations[str(name)] = ([int(u) for u in raw], pids, contrib or None)
         self._n_situations = int(state["n_situations"])
+        self._stale = dict.fromkeys(str(n) for n in state.get("stale", []))
         self._dirty = set(range(nw))
         return self
