@@ -84,6 +84,8 @@ class ScenarioDriver:
         self._cloud = declare_publisher(session, keys.cloud, cache=4)
         self._joints = declare_publisher(session, keys.joints, cache=32)
         self._utterance = declare_publisher(session, keys.utterance, cache=32)
+        # (index, cloud, utterance, joint chunks) of the situation published last, encoded once.
+        self._payloads: tuple[int, bytes, bytes, list[bytes]] | None = None
         self._cond = threading.Condition()
         self.count = 0
         self.percepts: dict[str, list[str]] = {}
@@ -108,13 +110,24 @@ class ScenarioDriver:
 
     def publish_situation(self, index: int) -> None:
         """What the robot's sensors and speech front end give for situation ``index``: its camera
-        frame, its instruction and its joint stream (as :class:`SimulatedRobot` publishes them)."""
-        sit = self.scenario[index]
-        now = time.time()
-        self._cloud.put(encode(sit.cloud_message(stamp=now)))
-        self._utterance.put(encode(sit.utterance_message()))
-        for chunk in sit.joint_messages(self.chunk_seconds, t0=now):
-            self._joints.put(encode(chunk))
+        frame, its instruction and its joint stream (as :class:`SimulatedRobot` publishes them).
+
+        Publishing the same situation again puts the very same payloads again, stamps included.
+        A repeat is harmless only if it is one: re-stamped joint chunks (``t`` shifted to the new
+        time) are *new* chunks to the actions service, and one that restarted in between got the
+        first and the second publication together from the delivery cache and took them as one
+        stream twice as long, with another action feature (issue 8).
+        """
+        if self._payloads is None or self._payloads[0] != index:
+            sit = self.scenario[index]
+            now = time.time()
+            self._payloads = (index, encode(sit.cloud_message(stamp=now)), encode(sit.utterance_message()),
+                              [encode(chunk) for chunk in sit.joint_messages(self.chunk_seconds, t0=now)])
+        _, cloud, utterance, chunks = self._payloads
+        self._cloud.put(cloud)
+        self._utterance.put(utterance)
+        for chunk in chunks:
+            self._joints.put(chunk)
 
     def _on_clusters(self, sample: zenoh.Sample) -> None:
         try:

@@ -12,7 +12,8 @@ same input in each layout, not all 125 situations (``groundling demo`` plays tho
   middle of a situation, then of the robot's router; the launcher restarts each, and the run still
   grounds every situation, with the same mappings;
 - clustering killed in the middle of a situation (its own one-host run): every situation grounded,
-  with the same mappings (its restart from --state-dir continues exactly as the uninterrupted run).
+  with the same mappings (its restart from --state-dir continues exactly as the uninterrupted run);
+- the driver's republication of a situation is the same bytes as its first publication.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import threading
 import pytest
 import zenoh
 
-from conftest import free_port
+from conftest import free_port, wait_for
 from deploy.demo import ScenarioDriver, query_mappings
 from deploy.launcher import Stack
 from deploy.security import make_test_etc
@@ -118,6 +119,50 @@ def test_two_hosts_over_tls_learn_the_same_mappings_as_one_host(reference, etc, 
     assert _learned(mappings) == _learned(reference), _diff(mappings, reference)
 
 
+def test_a_situation_published_again_is_the_same_data(router):
+    """The driver's republication of a situation not learned in time is a repeat, byte for byte.
+
+    Re-stamped joint chunks were new chunks to the actions service: one restarted in between got
+    both publications from the delivery cache and made one stream of them, with another action
+    feature (the fault test's "drag" difference, issue 8).
+    """
+    from common.keys import Keys
+    from common.zenoh_config import build_config
+    from services.simulator.scenario import Scenario
+
+    keys = Keys()
+    heard: dict[str, list[bytes]] = {k: [] for k in (keys.cloud, keys.joints, keys.utterance)}
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with lock:
+            heard[str(sample.key_expr)].append(sample.payload.to_bytes())
+
+    with zenoh.open(build_config("client", connect=[router])) as listener, \
+            zenoh.open(build_config("client", connect=[router])) as pub:
+        subs = [listener.declare_subscriber(k, on_sample) for k in heard]
+        driver = ScenarioDriver(pub, keys, Scenario(0), query_session=pub)
+        try:
+            driver.publish_situation(0)
+            driver.publish_situation(0)
+            n_chunks = len(Scenario(0)[0].joint_messages(driver.chunk_seconds))
+            expected = {keys.cloud: 2, keys.joints: 2 * n_chunks, keys.utterance: 2}
+
+            def all_heard() -> bool:
+                with lock:
+                    return all(len(heard[k]) >= n for k, n in expected.items())
+
+            wait_for(all_heard, timeout=10.0)
+        finally:
+            driver.close()
+            for s in subs:
+                s.undeclare()
+    for key, n in expected.items():
+        got = heard[key]
+        assert len(got) == n, (key, len(got), n)
+        assert got[:n // 2] == got[n // 2:], f"{key}: the second publication differs from the first"
+
+
 def _faulty_run(stacks: dict, faults: dict, publish_cfg, query_cfg, keys):
     """Drive the scenario, killing ``faults[pos]`` (a name in ``stacks``) 0.3 s after situation
     ``pos`` starts to be published, so that the kill lands while it is in flight."""
@@ -149,11 +194,7 @@ def test_kill_9_of_each_service_and_a_robot_router_restart_lose_no_situation(ref
     assert all(n >= 1 for n in restarts.values()), restarts
     assert report.failed == []
     assert mappings["situations"] == N  # every situation grounded, none twice
-    if _learned(mappings) != _learned(reference):
-        # Known open defect (issue 8): in about half of fresh-clone full-suite runs, always with
-        # the same difference, the mappings after these four faults differ from the one-host run's
-        # while every situation is grounded. Not yet traced; the counts above stay strict.
-        pytest.xfail("same situations, different mappings after the faults: " + str(_diff(mappings, reference))[:300])
+    assert _learned(mappings) == _learned(reference), _diff(mappings, reference)
 
 
 @pytest.fixture(scope="module")

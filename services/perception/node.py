@@ -5,7 +5,8 @@ and returns, so the subscriber never stalls however slow a frame is. When the qu
 *oldest* waiting cloud is dropped, with a warning: a burst of a few clouds (one per situation, as
 the simulator and ``groundling replay`` send them) is processed completely, while a sensor that
 streams faster than the pipeline keeps the service on its newest frames instead of an ever growing
-backlog. One worker thread decodes, validates, runs the pipeline, encodes and publishes.
+backlog. One worker thread decodes, validates, runs the pipeline, encodes and publishes. Each
+situation is perceived from the pipeline's initial state, so its objects depend on its cloud alone.
 
 Bad input never stops the service: an undecodable or invalid cloud (wrong dtype, ``width x height``
 not matching the points, payload over the limit, ...) is logged as an error and dropped; a cloud
@@ -16,6 +17,7 @@ with no valid points or no table gives an ObjectFeatures with no objects and the
 from __future__ import annotations
 
 import collections
+import copy
 import logging
 import threading
 import time
@@ -55,7 +57,11 @@ def process_payload(payload: bytes, pipeline: PerceptionPipeline,
     ContractError
         The payload is not a valid PointCloud.
     """
-    cloud = decode_cloud(payload, max_bytes)
+    return process_cloud(decode_cloud(payload, max_bytes), pipeline)
+
+
+def process_cloud(cloud: PointCloud, pipeline: PerceptionPipeline) -> tuple[ObjectFeatures, bytes]:
+    """Run the pipeline on one decoded cloud and encode the result."""
     result = pipeline.process(cloud.points, cloud.colors, cloud.width, cloud.height, cloud.viewpoint)
     msg = features_message(cloud, result)
     return msg, encode_message(msg)
@@ -79,6 +85,14 @@ class PerceptionNode:
     def __init__(self, session: zenoh.Session, keys: Keys, pipeline: PerceptionPipeline,
                  log: logging.Logger, queue_size: int = 8, max_bytes: int = PointCloud.max_bytes):
         self.keys, self.pipeline, self.log, self.max_bytes = keys, pipeline, log, max_bytes
+        # Each situation starts from the pipeline's initial state (a copy of it), never from the
+        # state the situation before left (its tracked table plane, its RANSAC generators' draws):
+        # a situation's objects then depend on its own cloud alone, so a restarted service (a fresh
+        # pipeline that gets the delivery cache's last clouds again), a later repeat of a situation,
+        # clouds in another order and the offline experiment (a fresh pipeline per situation) give
+        # the same features (issue 8). Clouds of one situation in a row are still tracked.
+        self._initial = copy.deepcopy(pipeline)
+        self._situation: str | None = None
         self.queue: collections.deque[bytes] = collections.deque()
         self.queue_size = max(1, int(queue_size))
         self.dropped = 0
@@ -87,7 +101,7 @@ class PerceptionNode:
         self.publisher = declare_publisher(session, keys.object_features)
         self.worker = threading.Thread(target=self._work, name="perception-worker", daemon=True)
         self.worker.start()
-        # Clouds are large and come at sensor rate: a plain subscriber, no history replay.
+        # History on: a restarted service gets the clouds still in the publishers' caches again.
         self.subscriber = declare_subscriber(session, keys.cloud, self._on_cloud)
 
     def _on_cloud(self, sample: zenoh.Sample) -> None:
@@ -115,7 +129,8 @@ class PerceptionNode:
         """Process one cloud payload and publish its features; None when the cloud was refused."""
         start = time.perf_counter()
         try:
-            msg, encoded = process_payload(payload, self.pipeline, self.max_bytes)
+            cloud = decode_cloud(payload, self.max_bytes)
+            msg, encoded = process_cloud(cloud, self._pipeline_for(cloud.situation))
         except ContractError as exc:
             self.log.error("dropped PointCloud on %s: %s", self.keys.cloud, exc)
             return None
@@ -131,6 +146,12 @@ class PerceptionNode:
         self.log.info("situation %s: %d objects in %.0f ms", msg.situation, len(msg.objects),
                       1000 * (time.perf_counter() - start))
         return msg
+
+    def _pipeline_for(self, situation: str) -> PerceptionPipeline:
+        if situation != self._situation:
+            self.pipeline = copy.deepcopy(self._initial)
+            self._situation = situation
+        return self.pipeline
 
     def close(self) -> None:
         """Stop taking clouds, finish the one in progress, drop the rest."""

@@ -110,8 +110,12 @@ def ransac_plane(points: np.ndarray, distance: float, iterations: int, sample: i
     # ours makes a frame's plane, and so its objects, the same in every process (a restarted
     # service, the offline experiment and the live stack agree bit for bit).
     o3d.utility.random.seed(int(rng.integers(2**31)))
+    # probability=1.0: every one of the ``iterations`` hypotheses is tried. Below 1, Open3D ends
+    # its parallel loop early, at a point that is not reproducible: the same seed and points gave
+    # two different planes in 3 and 9 of 40 calls (measured, also with OMP_NUM_THREADS=1), and
+    # so slightly different object sizes in two processes (issue 8). With 1.0: 80 of 80 the same.
     plane, inliers = cloud.segment_plane(distance_threshold=distance, ransac_n=3,
-                                         num_iterations=iterations)
+                                         num_iterations=iterations, probability=1.0)
     if len(inliers) < 3:
         return None
     return np.asarray(plane, dtype=np.float64)
