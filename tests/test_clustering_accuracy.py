@@ -147,15 +147,11 @@ def test_ari_per_modality_with_defaults(online_run, paper_situations, modality):
 
 # Colour: with perception's 8 hue bins of 45 degrees, yellow (52) and brown (26) objects shared a
 # cluster for a stretch of the run; with 12 bins of 30 degrees they no longer do (docs/clustering.md).
-# Action: without the eps hysteresis (off by default since it cost accuracy on the simulator's
-# frames), the ID that named "lift up" names "move" for four runs (situations 28-31), when the best
-# cut merges the two for a while; a hysteresis held it (docs/clustering.md).
-ACTION_FLIP = pytest.mark.xfail(strict=True, reason="without the eps hysteresis an early action ID names "
-                                "'move' for 4 runs (docs/clustering.md)")
+# Action: without the eps hysteresis (off by default), the ID that named "lift up" passed to "move"
+# for four runs (situations 28-31) until the overlap was weighted by tenure (identities.py).
 
 
-@pytest.mark.parametrize("modality", [pytest.param("shape", marks=SHAPE_GAP), "color",
-                                      pytest.param("action", marks=ACTION_FLIP)])
+@pytest.mark.parametrize("modality", [pytest.param("shape", marks=SHAPE_GAP), "color", "action"])
 def test_ids_stable_once_settled(online_run, paper_situations, modality):
     """No ID names a different true percept after it has named the same one for 10 situations.
 

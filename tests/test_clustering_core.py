@@ -273,3 +273,19 @@ def test_identical_percepts_give_a_positive_eps_that_dbscan_accepts():
         choice = choose_eps(x, 2)
         assert choice.eps > 0
         DBSCAN(eps=choice.eps, min_samples=2).fit(x)
+
+
+def test_an_id_stays_with_the_percepts_that_held_it_longest():
+    """Merge then split: 18 percepts held ID 3 for 15 runs, 19 others joined it one run ago (their
+    own ID was retired in the merge). At the split, count alone hands ID 3 to the newcomers; weighted
+    by tenure it stays with its old members, and the newcomers get a fresh ID."""
+    previous = np.array([3] * 18 + [3] * 19)
+    tenure = np.array([15] * 18 + [1] * 19)
+    labels = np.array([0] * 18 + [1] * 19)
+    by_count, _ = match_ids(previous, labels, next_id=9)
+    assert by_count[18] == 3 and by_count[0] == 9
+    ids, next_id = match_ids(previous, labels, next_id=9, tenure=tenure)
+    assert (ids[:18] == 3).all() and (ids[18:] == 9).all() and next_id == 10
+    # Settled members count fully: beyond `settle` runs, tenure changes nothing.
+    settled, _ = match_ids(previous, labels, next_id=9, tenure=np.array([40] * 18 + [10] * 19))
+    assert settled.tolist() == by_count.tolist()

@@ -77,14 +77,9 @@ def test_clusters_match_the_true_percepts(clustered, modality):
     assert score >= 0.95
 
 
-# Measured (scenario seed 0, defaults): the action ID that named "lift up" from situation 14 on
-# names only "move" at situation 37, when the lift-up percepts leave its cluster for one run and
-# the overlap rule hands the ID to the part left (docs/clustering.md). Shape and colour hold.
-ACTION_ID_FLIP = "an early action ID passes to 'move' for one run at situation 37 (docs/clustering.md)"
-
-
-@pytest.mark.parametrize("modality", [
-    "shape", "color", pytest.param("action", marks=pytest.mark.xfail(strict=True, reason=ACTION_ID_FLIP))])
+# Without tenure-weighted overlaps (identities.py), two action IDs changed percept here: one that
+# named "lift up" went to "move" at situation 37, one went to "pull" at situation 91.
+@pytest.mark.parametrize("modality", MODALITIES)
 def test_ids_stay_with_their_percept_once_settled(clustered, modality):
     """No ID names another true percept once it has named one for 10 situations (the rule of
     ``test_clustering_accuracy.test_ids_stable_once_settled``, here on the simulator's output)."""

@@ -233,6 +233,7 @@ class ClusteringEngine:
         for m in MODALITIES:
             mod = self.modalities[m]
             mod.ids = np.asarray(ids[m], dtype=np.int64)[:mod.n].copy()
+            mod.tenure = (mod.ids >= 0).astype(np.int64)  # not in ids.npz: restarts at one run
             mod.next_id = max(int(next_ids[m]), int(mod.ids.max(initial=-1)) + 1)
             mod._force_refit = True
 

@@ -18,6 +18,19 @@ one ID per cluster and one cluster per ID:
 * IDs are never reused: fresh IDs come from a counter that only grows, so a
   retired ID can never come back meaning something else.
 
+**Tenure.** A percept's share in the overlap grows with how long it has held
+its ID: ``min(tenure, settle) / settle``, ``tenure`` the number of runs in a
+row it has had the ID, ``settle`` = 10 runs. An ID thus stays with the
+percepts it has named for a while, not with percepts that joined it in the
+last runs: when two clusters merge (one ID retired) and split again a few
+runs later, the old members of the surviving ID take it with them, whichever
+part is larger by a few percepts. Measured on the simulator's actions
+(scenario seed 0): without tenure, "lift up" and "pull" merged for one run at
+situation 90 with 18 percepts each, and at the split the ID that had named
+"lift up" for 15 runs went to "pull" (a tie of 18 shared percepts); early on,
+an ID named "lift up" passed to "move" when the lift-up percepts split in two
+halves of 4 against 5 move percepts.
+
 A noise percept (label -1) has no ID.
 """
 
@@ -29,7 +42,12 @@ from scipy.optimize import linear_sum_assignment
 NOISE = -1
 
 
-def match_ids(previous: np.ndarray, labels: np.ndarray, next_id: int) -> tuple[np.ndarray, int]:
+SETTLE = 10
+"""Runs after which a percept counts fully in the overlap with its ID."""
+
+
+def match_ids(previous: np.ndarray, labels: np.ndarray, next_id: int,
+              tenure: np.ndarray | None = None, settle: int = SETTLE) -> tuple[np.ndarray, int]:
     """Give the clusters of a new run the IDs of the previous run.
 
     Parameters
@@ -41,6 +59,11 @@ def match_ids(previous: np.ndarray, labels: np.ndarray, next_id: int) -> tuple[n
         Raw cluster labels of the new run (any integers, -1 noise).
     next_id : int
         The smallest ID never handed out.
+    tenure : ndarray of shape (n_old,), int, optional
+        Runs in a row each old percept has held its ID (module doc); None:
+        every old percept counts fully.
+    settle : int
+        Runs after which a percept counts fully.
 
     Returns
     -------
@@ -68,7 +91,12 @@ def match_ids(previous: np.ndarray, labels: np.ndarray, next_id: int) -> tuple[n
     if both.any():
         old_ids, old_inv = np.unique(previous[both], return_inverse=True)
         key = cluster_of[:n_old][both] * len(old_ids) + old_inv
-        pair, count = np.unique(key, return_counts=True)
+        if tenure is None:
+            weight = np.ones(int(both.sum()))
+        else:
+            weight = np.clip(np.asarray(tenure, dtype=np.float64)[both], 1.0, settle) / settle
+        pair, pair_of = np.unique(key, return_inverse=True)
+        count = np.bincount(pair_of.ravel(), weights=weight, minlength=len(pair))
         rows, cols = pair // len(old_ids), pair % len(old_ids)
         row_deg = np.bincount(rows, minlength=len(clusters))
         col_deg = np.bincount(cols, minlength=len(old_ids))
@@ -79,9 +107,9 @@ def match_ids(previous: np.ndarray, labels: np.ndarray, next_id: int) -> tuple[n
             c_sub, c_inv = np.unique(cols[~simple], return_inverse=True)
             table = np.zeros((len(r_sub), len(c_sub)))
             table[r_inv, c_inv] = count[~simple]
-            # Ties go to the older ID: a penalty far below one shared percept.
+            # Ties go to the older ID: a penalty far below one shared percept's least weight.
             rank = (c_sub + 1.0) / (len(old_ids) + 1.0)
-            score = np.where(table > 0, table - 1e-3 * rank[None, :], 0.0)
+            score = np.where(table > 0, table - 1e-3 / settle * rank[None, :], 0.0)
             rr, cc = linear_sum_assignment(score, maximize=True)
             ok = table[rr, cc] > 0
             assigned[r_sub[rr[ok]]] = old_ids[c_sub[cc[ok]]]

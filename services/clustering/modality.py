@@ -107,6 +107,7 @@ class ModalityClusterer:
         self._raw = np.empty((0, 0), dtype=np.float32)
         self.n = 0
         self.ids = np.empty(0, dtype=np.int64)  # public ID per percept after the last update
+        self.tenure = np.empty(0, dtype=np.int64)  # runs in a row each percept has held its ID
         self.next_id = 0
         self.fit_info = FitInfo()
         self._embedding: Embedding | None = None
@@ -206,6 +207,15 @@ class ModalityClusterer:
             self._clustered = self.n
             labels = self._dbscan.labels()
         previous = self.ids
-        ids, self.next_id = match_ids(previous, labels, self.next_id)
+        # Snapshots from before tenure was kept have none: every old percept counts fully.
+        tenure = getattr(self, "tenure", None)
+        if tenure is None or len(tenure) != len(previous):
+            tenure = (previous != NOISE).astype(np.int64)
+        ids, self.next_id = match_ids(previous, labels, self.next_id, tenure)
+        kept = np.zeros(len(ids), dtype=bool)
+        kept[:len(previous)] = (ids[:len(previous)] == previous)
+        grown = np.zeros(len(ids), dtype=np.int64)
+        grown[:len(previous)] = tenure
+        self.tenure = np.where(ids == NOISE, 0, np.where(kept, grown + 1, 1))
         self.ids = ids
         return np.flatnonzero(ids[:len(previous)] != previous)
