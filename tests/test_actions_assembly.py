@@ -9,8 +9,8 @@ from services.actions.assembly import ActionAssembler, repair_gaps
 from services.simulator.trajectories import simulate_action, split_into_chunks
 
 
-def _chunks(seed: int = 0, seconds: float = 0.5):
-    tr = simulate_action("push", np.random.default_rng(seed))
+def _chunks(seed: int = 0, seconds: float = 0.5, action: str = "push"):
+    tr = simulate_action(action, np.random.default_rng(seed))
     return tr, split_into_chunks(tr, seconds)
 
 
@@ -137,3 +137,117 @@ def test_an_empty_end_chunk_closes_the_stream():
     asm.add("lonely", np.zeros(0), {}, None, True, 0.0)
     (alone,) = asm.poll(0.2)
     assert alone.t.size == 0 and alone.notes == ["only an empty end chunk arrived"]
+
+
+# --- a situation's stream received more than once (issue 8) -------------------------------------------
+
+def _shifted(tr, dt: float):
+    """The same recorded trajectory published again at a later time: every stamp moved by ``dt``."""
+    from services.simulator.trajectories import Trajectory
+    return Trajectory(tr.action, tr.t + dt, tr.channels, tr.subaction, tr.subactions, tr.motion + dt)
+
+
+def _feature(t, channels, marks):
+    from services.actions.pipeline import ActionPipeline
+    return ActionPipeline().run(t, channels, marks).feature
+
+
+def _assemble(copies: list[list[dict]], order: str, seed: int = 0):
+    """Feed several copies' chunks to one assembler: one copy after the other ("sequential"), one chunk
+    of each in turn ("interleaved", as a delivery cache replays two publications), or shuffled."""
+    asm = ActionAssembler(quiet_time=5.0, settle_time=0.2)
+    if order == "sequential":
+        feed = [c for copy in copies for c in copy]
+    else:
+        feed = [copy[i] for i in range(max(map(len, copies))) for copy in copies if i < len(copy)]
+        if order == "shuffled":
+            feed = [feed[i] for i in np.random.default_rng(seed).permutation(len(feed))]
+    statuses = [_add(asm, "s", c, 0.0) for c in feed]
+    (done,) = asm.poll(1.0)
+    return done, statuses
+
+
+def _assert_is(done, tr):
+    np.testing.assert_array_equal(done.t, tr.t)
+    np.testing.assert_array_equal(done.subaction, tr.subaction)
+    for k, v in tr.channels.items():
+        np.testing.assert_array_equal(done.channels[k], v)
+    got, want = _feature(done.t, done.channels, done.subaction), _feature(tr.t, tr.channels, tr.subaction)
+    np.testing.assert_array_equal(got.vector, want.vector)
+    assert got.n_subactions == want.n_subactions
+
+
+@pytest.mark.parametrize("order", ["interleaved", "shuffled", "sequential"])
+def test_a_restamped_second_copy_is_dropped_and_the_feature_is_the_single_copy_feature(order):
+    # The driver's republication after a timeout, 8 s later; a restarted service gets both from the cache.
+    tr, chunks = _chunks(11, action="move")
+    again = split_into_chunks(_shifted(tr, 8.0), 0.5)
+    assert tr.t[-1] - tr.t[0] > 8.0            # the copies overlap in time: no split by time alone
+    done, statuses = _assemble([chunks, again], order, seed=3)
+    assert statuses.count("added") == 2 * len(chunks)      # every re-stamped chunk looks new on its own
+    _assert_is(done, tr)                                    # the earliest copy, untouched
+    assert done.copies == 2 and done.n_chunks == len(chunks) and done.ended
+    assert any("second copy" in n and "+8.000 s" in n for n in done.notes), done.notes
+
+
+def test_restamped_copies_on_a_wall_clock_rechunked_and_three_of_them():
+    # As deploy/demo.py published before its fix: stamps from time.time() (~1.7e9 s), and two
+    # republications, the last one cut into chunks of another length (no chunk of it has the
+    # length of one held, so only samples can be matched, not chunks).
+    tr, _ = _chunks(12, action="move")
+    first = _shifted(tr, 1_765_000_000.123)
+    copies = [split_into_chunks(_shifted(tr, 1_765_000_000.123 + dt), seconds)
+              for dt, seconds in ((0.0, 0.5), (9.37, 0.5), (31.9, 0.8))]
+    jitter = np.random.default_rng(0)           # stamps converted anew: within a few ulps of a shift
+    for c in copies[1]:
+        c["t"] = c["t"] + jitter.uniform(-5e-7, 5e-7, c["t"].size)
+    done, _ = _assemble(copies, "shuffled", seed=5)
+    _assert_is(done, first)
+    assert done.copies == 3
+    assert any("+9.370 s, +31.900 s" in n for n in done.notes), done.notes
+
+
+def test_identical_copies_are_duplicates_and_change_nothing():
+    tr, chunks = _chunks(13)
+    done, statuses = _assemble([chunks, chunks, chunks], "shuffled", seed=1)
+    assert statuses.count("duplicate") == 2 * len(chunks)
+    _assert_is(done, tr)
+    assert done.copies == 1 and not done.notes
+    # The same stamps and samples cut into other chunks: overlapping chunks that agree, one stream.
+    done, _ = _assemble([chunks, split_into_chunks(tr, 0.8)], "shuffled", seed=2)
+    _assert_is(done, tr)
+    assert done.copies == 1 and done.notes == [f"{tr.t.size} samples with repeated time stamps dropped"]
+
+
+def test_a_genuine_long_stream_with_identical_idle_chunks_is_not_split():
+    # Two actions back to back under one situation (24 s, 8 subactions), noise-free so that idle
+    # stretches give chunks with exactly the same samples at different times: no copy, no split.
+    from services.simulator.trajectories import Trajectory
+    rng = np.random.default_rng(14)
+    a = simulate_action("move", rng, noise=False)
+    b = simulate_action("pull", rng, noise=False, t0=a.t[-1] + 0.02)
+    tr = Trajectory("move+pull", np.concatenate([a.t, b.t]),
+                    {k: np.concatenate([a.channels[k], b.channels[k]]) for k in a.channels},
+                    np.concatenate([a.subaction, b.subaction + a.subaction.max() + 1]), a.subactions + b.subactions,
+                    np.concatenate([a.motion, b.motion]))
+    chunks = split_into_chunks(tr, 0.1)
+    keys = [(c["subaction"].tobytes(), *(v.tobytes() for v in c["channels"].values())) for c in chunks]
+    assert len(set(keys)) < len(keys)           # the test is meaningful: some chunks repeat bytewise
+    for order in ("sequential", "shuffled"):
+        done, _ = _assemble([chunks], order, seed=2)
+        _assert_is(done, tr)
+        assert done.copies == 1 and not done.notes
+
+
+def test_a_stream_that_restarts_from_its_first_stamp_keeps_the_first_complete_copy():
+    # Time goes back to the start: the same stamps again, other samples (the action recorded anew).
+    tr_a, a = _chunks(15, action="move")
+    tr_b, b = _chunks(16, action="move")
+    assert a[0]["t"][0] == b[0]["t"][0]
+    done, _ = _assemble([a, b], "sequential")
+    _assert_is(done, tr_a)
+    assert done.copies == 2 and any("restarted" in n for n in done.notes), done.notes
+    # The first copy broke off (no end chunk, its tail lost): the second is the first complete one.
+    done, _ = _assemble([a[:-3], b], "sequential")
+    _assert_is(done, tr_b)
+    assert done.copies == 2

@@ -12,7 +12,7 @@ import zenoh
 from common.keys import Keys
 from common.messages import ActionFeatures, JointSamples, decode, encode
 from services.actions.pipeline import ActionPipeline
-from services.simulator.trajectories import ACTIONS, simulate_action, split_into_chunks
+from services.simulator.trajectories import ACTIONS, Trajectory, simulate_action, split_into_chunks
 from tests.conftest import wait_for
 
 K = Keys()
@@ -53,6 +53,12 @@ def test_service_turns_joint_chunks_into_action_features(start_service, zsession
     del tr_missing.channels["wrist_roll"]
     batches.append(_messages("missing-channel", tr_missing))
     batches.append(_messages("no-end", simulate_action("push", rng), drop_end=True))
+    # The same situation published twice, the second time re-stamped 8 s later (a driver's republication;
+    # a restarted service gets both from the delivery cache): one feature, the first copy's.
+    tr_twice = simulate_action("move", rng)
+    shifted = Trajectory(tr_twice.action, tr_twice.t + 8.0, tr_twice.channels, tr_twice.subaction,
+                         tr_twice.subactions, tr_twice.motion + 8.0)
+    batches.append(_messages("twice", tr_twice) + _messages("twice", shifted))
     tr_bad = simulate_action("move", rng)
     bad_len = JointSamples(situation="mismatched", t=tr_bad.t, end=True,
                            channels=dict(tr_bad.channels, torso_lift=tr_bad.channels["torso_lift"][:-5]))
@@ -73,7 +79,7 @@ def test_service_turns_joint_chunks_into_action_features(start_service, zsession
                 # service fills by interpolation, which is not the stream the offline run sees.
                 zsession.put(K.joints, p.pop(0), congestion_control=zenoh.CongestionControl.BLOCK)
 
-    expected = set(good) | {"nan-samples", "no-end"}
+    expected = set(good) | {"nan-samples", "no-end", "twice"}
     assert wait_for(lambda: expected <= set(got), timeout=20), (sorted(got), svc.log())
     assert svc.proc.poll() is None
     offline = ActionPipeline()
@@ -83,6 +89,9 @@ def test_service_turns_joint_chunks_into_action_features(start_service, zsession
         assert got[s].n_subactions == want.n_subactions
         assert got[s].stamp == tr.t[-1]
     assert got["nan-samples"].n_subactions == 3
+    want = offline.run(tr_twice.t, tr_twice.channels, tr_twice.subaction).feature
+    np.testing.assert_array_equal(got["twice"].vector, want.vector)
+    assert got["twice"].n_subactions == want.n_subactions and got["twice"].stamp == tr_twice.t[-1]
     assert "missing-channel" not in got and "mismatched" not in got
 
     # A repeat of a finished situation publishes nothing new (on_feature asserts no duplicate).
@@ -94,6 +103,7 @@ def test_service_turns_joint_chunks_into_action_features(start_service, zsession
     assert "missing-channel: no action feature" in log and "wrist_roll" in log
     assert "no-end: no end chunk within 2.0 s" in log
     assert "nan-samples: 3 NaN samples" in log
+    assert "twice: second copy of the stream received (2 copies: the same samples re-stamped by +8.000 s)" in log
     sub.undeclare()
     assert svc.stop() == 0
 
