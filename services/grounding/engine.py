@@ -63,7 +63,7 @@ DEFAULTS: dict[str, dict] = {
         "phrase_min_count": 2,
         "smoothing": 0.01,
         "eligibility": 0.5,
-        "nonref_min_count": 5,
+        "nonref_min_count": 8,
         "nonref_threshold": 0.2,
         "max_candidates": 4,
         "null_word": 1.0,
@@ -116,7 +116,7 @@ class CrossSituationalLearner:
     eligibility : float, default 0.5
         Refined mode: a pair is a candidate when its score is at least this fraction of its word's
         best score.
-    nonref_min_count : int, default 5
+    nonref_min_count : int, default 8
         Refined mode: hearings before a word can be judged non-referential.
     nonref_threshold : float, default 0.2
         Refined mode: a word is non-referential when no percept gets more than this share of its
