@@ -207,15 +207,11 @@ class ModalityClusterer:
             self._clustered = self.n
             labels = self._dbscan.labels()
         previous = self.ids
-        # Snapshots from before tenure was kept have none: every old percept counts fully.
-        tenure = getattr(self, "tenure", None)
-        if tenure is None or len(tenure) != len(previous):
-            tenure = (previous != NOISE).astype(np.int64)
+        # A snapshot from before tenure was kept restores none: every old percept counts alike.
+        tenure = self.tenure if len(self.tenure) == len(previous) else (previous != NOISE).astype(np.int64)
         ids, self.next_id = match_ids(previous, labels, self.next_id, tenure)
-        kept = np.zeros(len(ids), dtype=bool)
-        kept[:len(previous)] = (ids[:len(previous)] == previous)
-        grown = np.zeros(len(ids), dtype=np.int64)
-        grown[:len(previous)] = tenure
-        self.tenure = np.where(ids == NOISE, 0, np.where(kept, grown + 1, 1))
+        held = np.zeros(len(ids), dtype=np.int64)  # runs held so far, for the percepts that keep their ID
+        held[:len(previous)] = np.where(ids[:len(previous)] == previous, tenure, 0)
+        self.tenure = np.where(ids == NOISE, 0, held + 1)
         self.ids = ids
         return np.flatnonzero(ids[:len(previous)] != previous)

@@ -352,9 +352,11 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
             sil = silhouette_values(squareform(pdist(x[idx])), labels)
         score = float(sil.mean()) * float(is_core.mean())
         k = len(np.unique(labels))
-        # Per percept: its silhouette, 0 as noise, NaN when a sampled cut did not score it.
-        values = np.where(is_core, np.nan, 0.0)
-        values[idx] = sil
+        values = None
+        if hysteresis_z > 0:
+            # Per percept: its silhouette, 0 as noise, NaN when a sampled cut did not score it.
+            values = np.where(is_core, np.nan, 0.0)
+            values[idx] = sil
         scored.append((score, eps, k, values))
         if score > best_score:
             best_score, best_eps, best_k = score, eps, k
@@ -365,10 +367,12 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
         same = [c for c in scored if c[2] == previous_clusters]
         if same:
             keep = max(same, key=lambda c: c[0])
-            best_values = next(c[3] for c in scored if c[1] == best_eps)
-            diff = best_values - keep[3]
-            diff = diff[np.isfinite(diff)]
-            margin = hysteresis_z * float(diff.std(ddof=1)) / np.sqrt(len(diff)) if len(diff) > 1 else 0.0
+            margin = 0.0
+            if hysteresis_z > 0:
+                diff = next(c[3] for c in scored if c[1] == best_eps) - keep[3]
+                diff = diff[np.isfinite(diff)]
+                if len(diff) > 1:
+                    margin = hysteresis_z * float(diff.std(ddof=1)) / np.sqrt(len(diff))
             if best_score - keep[0] <= margin and keep[0] > min_silhouette:
                 best_score, best_eps, best_k = keep[0], keep[1], keep[2]
     if best_eps is None or best_score <= min_silhouette:

@@ -358,16 +358,16 @@ class CrossSituationalLearner:
             self._po[old] -= 1
             if present:
                 self._wp[np.ix_(present, old)] -= 1.0
-        if self._refined:
-            self._remove_evidence(old, contrib)
         if new:
             self._po[new] += 1
             if present:
                 self._wp[np.ix_(present, new)] += 1.0
-        contrib = self._add_evidence(raw, new) if self._refined else None
-        self._situations[str(situation)] = (raw, new, contrib)
-        if self._refined and self.params["realign_passes"] > 0:
-            self._stale[str(situation)] = None
+        if self._refined:
+            self._reshare(str(situation), old, new)
+            if self.params["realign_passes"] > 0:
+                self._stale[str(situation)] = None
+        else:
+            self._situations[str(situation)] = (raw, new, None)
         self._dirty.update(present)
         self._cache = None
         return True
@@ -385,11 +385,17 @@ class CrossSituationalLearner:
         self._stale.clear()
         for _ in range(int(self.params["realign_passes"])):
             for name in names:
-                raw, pids, contrib = self._situations[name]
-                self._remove_evidence(pids, contrib)
-                self._situations[name] = (raw, pids, self._add_evidence(raw, pids))
-                self._dirty.update(dict.fromkeys(raw))
+                pids = self._situations[name][1]
+                self._reshare(name, pids, pids)
+                self._dirty.update(dict.fromkeys(self._situations[name][0]))
         self._cache = None
+
+    def _reshare(self, name: str, old: list[int], new: list[int]) -> None:
+        """Refined mode: take back situation ``name``'s evidence for its percepts ``old`` and share
+        it out again, with the alignment of now, for ``new`` (a relabel; a re-alignment: the same)."""
+        raw, _, contrib = self._situations[name]
+        self._remove_evidence(old, contrib)
+        self._situations[name] = (raw, new, self._add_evidence(raw, new))
 
     def _add_evidence(self, raw: list[int], pids: list[int]) -> tuple | None:
         """Refined mode: share each percept's unit of evidence over the situation's words.
