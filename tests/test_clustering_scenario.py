@@ -42,10 +42,14 @@ def cluster_online(scenario, features):
         truth.append((sit.shape, sit.color, sit.action))
         relabeled.append(len(r.relabeled))
         for m in MODALITIES:
-            labels = engine.labels(m)
-            history[m].append(labels.copy() if m == "action" else
-                              np.where(np.array(first_object) >= 0, labels[np.array(first_object)], -1))
+            history[m].append(per_situation(engine, np.array(first_object), m))
     return engine, np.array(first_object), np.array(truth), relabeled, history
+
+
+def per_situation(engine, first_object, modality):
+    """Each situation's percept ID of ``modality`` (its first object's for shape and colour; -1 none)."""
+    labels = engine.labels(modality)
+    return labels.copy() if modality == "action" else np.where(first_object >= 0, labels[first_object], -1)
 
 
 @pytest.fixture(scope="module")
@@ -54,12 +58,10 @@ def clustered(scenario_features):
 
 
 def ari_of(engine, first_object, truth, modality):
-    j = MODALITIES.index(modality)
-    labels = engine.labels(modality)
-    per_situation = labels.copy() if modality == "action" else np.where(first_object >= 0, labels[first_object], -1)
-    noise = per_situation < 0
-    per_situation[noise] = per_situation.max(initial=0) + 1 + np.arange(noise.sum())
-    return adjusted_rand_score(truth[:, j], per_situation)
+    from test_clustering_accuracy import noise_as_singletons
+
+    return adjusted_rand_score(truth[:, MODALITIES.index(modality)],
+                               noise_as_singletons(per_situation(engine, first_object, modality)))
 
 
 # Measured on this output (docs/clustering.md): the VFH of a box, book or toy car changes with the
