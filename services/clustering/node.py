@@ -30,6 +30,7 @@ from common.wire import ContractError
 
 from .engine import ClusteringEngine, RepeatedSituation, default_configs
 from .join import JoinBuffer
+from .modality import ModalityConfig
 from .state import ClusteringState
 
 _STOP = object()
@@ -194,7 +195,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         parser.add_argument(f"--{m}-min-samples", type=int, default=None, metavar="N",
                             help=f"DBSCAN min_samples for {m} (default: round(ln n), clipped to [2, 2 dim])")
     parser.add_argument("--shape-vfh-weight", type=float, default=None, metavar="W",
-                        help="weight of the VFH against the table-frame size in the shape modality (default 0.1)")
+                        help="weight of the VFH against the table-frame size in the shape modality "
+                             f"(default {ModalityConfig.vfh_weight})")
 
 
 def start(session: zenoh.Session, keys: Keys, args: argparse.Namespace, log: logging.Logger) -> ClusteringNode:
