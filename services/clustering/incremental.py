@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 from sklearn.cluster import DBSCAN
-from sklearn.neighbors import NearestNeighbors
+from sklearn.neighbors import KDTree, NearestNeighbors
 
 NOISE = -1
 
@@ -112,6 +112,47 @@ class IncrementalDBSCAN:
             self._near_d2[border[ok]] = dj[ok] ** 2
         return self
 
+    @classmethod
+    def from_tree(cls, x: np.ndarray, eps: float, min_samples: int, tree) -> "IncrementalDBSCAN":
+        """Build from the mutual reachability tree of ``x`` (large stores).
+
+        The same clusters as :meth:`fit` (core points exactly, border points by the nearest-core
+        rule) without a radius query per point: the core points' clusters are the tree's cut at
+        ``eps`` (:meth:`~services.clustering.parameters.ClusterTree.dbscan_labels`), each border
+        point's nearest core point comes from one nearest-neighbour query, and only non-core
+        points (fewer than ``min_samples`` neighbours each) count their neighbours. A core
+        point's count is kept at ``min_samples``: insertions only ask whether a count reaches
+        that value.
+
+        Parameters
+        ----------
+        x : ndarray of shape (n, d)
+        eps, min_samples :
+            As the constructor.
+        tree : ClusterTree
+            :func:`~services.clustering.parameters.cluster_tree` of ``x`` with ``min_samples``.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        n, d = x.shape
+        self = cls(eps, min_samples, d, capacity=max(1024, 2 * n))
+        self.n = n
+        self._x[:n] = x
+        self._near[:n] = -1
+        self._near_d2[:n] = np.inf
+        labels, core = tree.dbscan_labels(self.eps)
+        self._parent[:n] = np.where(core, labels, np.arange(n))
+        self._count[:n] = self.min_samples
+        border = np.flatnonzero(~core)
+        if len(border):
+            self._count[border] = KDTree(x).query_radius(x[border], self.eps, count_only=True)
+            if core.any():
+                core_idx = np.flatnonzero(core)
+                dist, j = KDTree(x[core_idx]).query(x[border], k=1)
+                ok = dist[:, 0] <= self.eps
+                self._near[border[ok]] = core_idx[j[ok, 0]]
+                self._near_d2[border[ok]] = dist[ok, 0] ** 2
+        return self
+
     # -- pickling (the clustering state's snapshot) -------------------------------------------
     _BUFFERS = ("_x", "_count", "_parent", "_near", "_near_d2")
 
@@ -189,6 +230,18 @@ class IncrementalDBSCAN:
         idx = np.flatnonzero(d2 <= self._eps2)
         return idx, d2[idx]
 
+    def _roots_of(self, idx: np.ndarray) -> np.ndarray:
+        """Union-find roots of the points ``idx`` (vectorized), with their paths compressed."""
+        parent = self._parent
+        r = parent[idx]
+        while True:
+            nxt = parent[r]
+            if np.array_equal(nxt, r):
+                break
+            r = nxt
+        parent[idx] = r
+        return r
+
     def _find(self, a: int) -> int:
         parent = self._parent
         root = a
@@ -230,14 +283,14 @@ class IncrementalDBSCAN:
             self._near_d2[c] = np.inf
             cn, cd2 = self._within(self._x[c])
             is_core = self._count[cn] >= self.min_samples
-            for q in cn[is_core]:
-                ra, rb = self._find(c), self._find(int(q))
-                if ra != rb:
-                    # The older root survives so that labels change as little as possible.
-                    if ra < rb:
-                        self._parent[rb] = ra
-                    else:
-                        self._parent[ra] = rb
+            # A dense cluster gives tens of thousands of core neighbours: their roots are found
+            # together, and only the few distinct ones are joined.
+            roots = np.unique(self._roots_of(cn[is_core]))
+            if len(roots):
+                # The oldest root survives so that labels change as little as possible.
+                keep = min(int(roots[0]), self._find(c))
+                self._parent[roots] = keep
+                self._parent[self._find(c)] = keep
             # Non-core neighbours may now have c as their nearest core.
             nc = ~is_core
             bq, bd2 = cn[nc], cd2[nc]

@@ -5,9 +5,11 @@ up to ``full_below`` percepts. Above that a full run per situation gets
 costly (seconds at 100k), so the expensive parts are **cached** and redone
 only when the data has grown enough to move them:
 
-* the embedding (scaling + PCA) and the data-driven ``min_samples``/``eps``
-  are refitted, with a full DBSCAN run, whenever the store has grown by
-  ``refit_growth`` (default 25 %) since the last fit;
+* the model (:mod:`.refit`: the embedding, the data-driven
+  ``min_samples``/``eps`` and a DBSCAN of the stored percepts) is refitted
+  whenever the store has grown by ``refit_growth`` (default 25 %) since the
+  last fit — beside the worker, swapped in at a fixed store size
+  (:class:`~.refit.BackgroundRefit`);
 * between refits each new percept is embedded with the cached embedding and
   inserted into an :class:`~services.clustering.incremental.IncrementalDBSCAN`,
   whose labels equal a full DBSCAN run on the same embedded points with the
@@ -23,12 +25,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.distance import pdist, squareform
-
-from .embedding import HISTOGRAM, Embedding
+from .embedding import HISTOGRAM
 from .identities import NOISE, match_ids
-from .incremental import IncrementalDBSCAN
-from .parameters import choose_eps, default_min_samples
+from .refit import BackgroundRefit, FitInfo, Model, fit_model
 
 
 @dataclass
@@ -59,7 +58,17 @@ class ModalityConfig:
         Refit when the store has grown by this fraction since the last fit.
     dense_limit : int
         Up to this many percepts a refit works on the all-pairs distance
-        matrix (exact MST for the eps rule); above it on neighbour graphs.
+        matrix; above it on neighbour graphs (the same tree, O(n) memory).
+    refit_lag : float
+        A refit started at ``n`` percepts is swapped in at
+        ``n * (1 + refit_growth * refit_lag)``: the share of the growth
+        interval it has to finish in before the worker waits for it.
+    background : bool
+        Refits above ``full_below`` run in a thread (False: in place at the
+        swap point; the same results).
+    outlier_factor : float
+        Percepts isolated by more than this factor (:func:`~.refit.isolated`)
+        are left out of the embedding's fit; 0 keeps every percept in it.
     """
 
     kind: str = HISTOGRAM
@@ -76,19 +85,9 @@ class ModalityConfig:
     full_below: int = 300
     refit_growth: float = 0.25
     dense_limit: int = 2500
-
-
-@dataclass
-class FitInfo:
-    """Parameters of the latest refit (for logs and docs)."""
-
-    n: int = 0
-    dimension: int = 0
-    eps: float = 0.0
-    min_samples: int = 0
-    reason: str = ""
-    score: float = 0.0
-    clusters: int = 0
+    refit_lag: float = 0.5
+    background: bool = True
+    outlier_factor: float = 5.0
 
 
 class ModalityClusterer:
@@ -110,9 +109,8 @@ class ModalityClusterer:
         self.tenure = np.empty(0, dtype=np.int64)  # runs in a row each percept has held its ID
         self.next_id = 0
         self.fit_info = FitInfo()
-        self._embedding: Embedding | None = None
-        self._dbscan: IncrementalDBSCAN | None = None
-        self._clustered = 0  # percepts already inside self._dbscan
+        self._model: Model | None = None
+        self._pending: BackgroundRefit | None = None
         self._force_refit = False
 
     # -- storage -----------------------------------------------------------------------------
@@ -155,36 +153,34 @@ class ModalityClusterer:
         return idx
 
     # -- clustering --------------------------------------------------------------------------
-    def _needs_refit(self) -> bool:
-        c = self.config
-        return (self._force_refit or self._dbscan is None or c.strategy == "full"
-                or self.n < c.full_below
-                or self.n >= self.fit_info.n * (1.0 + c.refit_growth))
+    @property
+    def _embedding(self):
+        """The live model's embedding (None before the first fit)."""
+        return self._model.embedding if self._model is not None else None
 
-    def _refit(self) -> np.ndarray:
+    def _fit(self, x: np.ndarray) -> Model:
+        return fit_model(self.config, x, self.fit_info.clusters or None)
+
+    def _in_place(self) -> bool:
         c = self.config
-        x = self.features
-        emb = Embedding(kind=c.kind, variance=c.variance, max_components=c.max_components,
-                        groups=c.groups, vfh_weight=c.vfh_weight).fit(x)
-        z = emb.transform(x)
-        m = c.min_samples or default_min_samples(self.n, emb.dimension)
-        # Small stores: one all-pairs matrix serves the eps rule and DBSCAN.
-        d = squareform(pdist(z)) if self.n <= c.dense_limit else None
-        if c.eps is not None:
-            eps, reason, score = float(c.eps), "configured", 0.0
-        else:
-            choice = choose_eps(z, m, min_silhouette=c.min_silhouette, max_clusters=c.max_clusters,
-                                dense_limit=c.dense_limit, distances=d,
-                                previous_clusters=self.fit_info.clusters or None,
-                                hysteresis_z=c.hysteresis_z)
-            eps, reason, score = choice.eps, choice.reason, choice.score
-        self._embedding = emb
-        self._dbscan = IncrementalDBSCAN.fit(z, eps, m, distances=d)
-        self._clustered = self.n
+        return (self._force_refit or self._model is None or c.strategy == "full"
+                or self.n < c.full_below)
+
+    def _swap(self, model: Model) -> None:
+        self._model = model
+        self.fit_info = model.info
         self._force_refit = False
-        self.fit_info = FitInfo(self.n, emb.dimension, eps, m, reason, score,
-                                choice.clusters if c.eps is None else 0)
-        return self._dbscan.labels()
+
+    def _schedule(self) -> None:
+        """Start a refit when the store has grown by ``refit_growth`` since the live model's."""
+        c = self.config
+        if self._pending is None and self.n >= self.fit_info.n * (1.0 + c.refit_growth):
+            swap_at = int(np.ceil(self.n * (1.0 + c.refit_growth * c.refit_lag)))
+            self._pending = BackgroundRefit(self._fit, lambda: self.features, self.n, swap_at, c.background)
+        elif self._pending is not None:
+            if self._pending.restored:
+                self._pending.attach(self._fit, lambda: self.features, c.background)
+            self._pending.stored()
 
     def update(self) -> np.ndarray:
         """Cluster everything stored; returns the indices of percepts whose ID changed.
@@ -198,14 +194,18 @@ class ModalityClusterer:
         """
         if self.n == 0:
             return np.empty(0, dtype=np.int64)
-        if self._needs_refit():
-            labels = self._refit()
+        if self._in_place():
+            if self._pending is not None:
+                self._pending.cancel()
+                self._pending = None
+            self._swap(self._fit(self.features))
         else:
-            z = self._embedding.transform(self.features[self._clustered:])
-            for p in z:
-                self._dbscan.insert(p)
-            self._clustered = self.n
-            labels = self._dbscan.labels()
+            self._model.insert(self.features[self._model.clustered:])
+            self._schedule()
+            if self._pending is not None and self.n >= self._pending.swap_at:
+                pending, self._pending = self._pending, None
+                self._swap(pending.result(self.n))
+        labels = self._model.dbscan.labels()
         previous = self.ids
         # A snapshot from before tenure was kept restores none: every old percept counts alike.
         tenure = self.tenure if len(self.tenure) == len(previous) else (previous != NOISE).astype(np.int64)

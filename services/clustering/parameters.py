@@ -45,9 +45,17 @@ situations per 125-situation run).
   ``eps`` is put below the shortest link: every percept is noise until the
   data show a scale.
 
-Beyond ``dense_limit`` percepts the MST is taken over the k-nearest-neighbour
-graph instead of all pairs (an approximation of the tree that can only miss
-long inter-cluster links; the DBSCAN run itself is exact for the chosen eps).
+The tree is the same at every size. Up to ``dense_limit`` percepts it is
+computed on the all-pairs distance matrix; beyond, from the
+k-nearest-neighbour graph, whose parts are then bridged by their cheapest
+links (Boruvka's rule; O(n) memory). The graph alone is not enough: between
+well separated clusters it has no edge at all, so exactly the long links that
+the cuts are made of are missing, and the rule falls back to "one structure"
+at the scale of a cluster's inside (measured: five separated classes, ARI 1.0
+up to 2,500 percepts and 0.0-0.6 beyond, where the graph alone took over).
+Above ``dense_limit`` DBSCAN's labels are read off the same tree
+(:meth:`ClusterTree.dbscan_labels`) rather than from materialized
+neighbourhoods.
 """
 
 from __future__ import annotations
@@ -56,9 +64,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import minimum_spanning_tree
+from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial.distance import pdist, squareform
-from sklearn.neighbors import NearestNeighbors
+from sklearn.neighbors import KDTree, NearestNeighbors
 
 # DBSCAN needs eps > 0; "below every link" for identical points.
 _MIN_EPS = 1e-12
@@ -99,69 +107,157 @@ class EpsChoice:
     clusters: int = 0
 
 
-def core_distances(x: np.ndarray, min_samples: int) -> np.ndarray:
-    """Distance of each point to its ``min_samples``-th neighbour, itself counted.
+@dataclass(frozen=True)
+class ClusterTree:
+    """The minimum spanning tree of the mutual reachability distance, and the core distances.
 
-    Parameters
+    Attributes
     ----------
-    x : ndarray of shape (n, d)
-    min_samples : int
-
-    Returns
-    -------
-    ndarray of shape (n,)
+    rows, cols : ndarray of shape (n - 1,), int
+        Endpoints of the edges.
+    weights : ndarray of shape (n - 1,)
+        Mutual reachability distance of each edge (embedded units).
+    core : ndarray of shape (n,)
+        Distance of each point to its ``min_samples``-th neighbour, itself counted: a point is
+        core for DBSCAN at radius ``eps`` iff ``core <= eps``.
     """
-    n = len(x)
-    k = min(min_samples, n)
-    nn = NearestNeighbors(n_neighbors=k).fit(x)
-    dist, _ = nn.kneighbors(x)
-    return dist[:, -1]
+
+    rows: np.ndarray
+    cols: np.ndarray
+    weights: np.ndarray
+    core: np.ndarray
+
+    def dbscan_labels(self, eps: float) -> tuple[np.ndarray, np.ndarray]:
+        """DBSCAN's clusters of core points at radius ``eps``, read off the tree.
+
+        For core points DBSCAN at ``eps`` is the cut of this tree at ``eps`` (Campello et al.
+        2013): two core points share a cluster iff a path of edges of weight ``<= eps`` joins
+        them (an edge's weight is at least both its ends' core distances, so such a path runs
+        through core points only). No neighbourhood is materialized, which at 100k percepts in
+        a few well separated clusters would be tens of thousands of neighbours per point.
+
+        Returns
+        -------
+        labels : ndarray of shape (n,), int
+            The cluster of every core point (the index of one of its points), -1 elsewhere.
+        core_mask : ndarray of shape (n,), bool
+        """
+        n = len(self.core)
+        core_mask = self.core <= eps
+        short = self.weights <= eps
+        graph = coo_matrix((np.ones(int(short.sum())), (self.rows[short], self.cols[short])), shape=(n, n))
+        _, comp = connected_components(graph, directed=False)
+        # Label a cluster by its lowest point index: the same labels whatever the edge order.
+        first = np.full(comp.max() + 1 if n else 0, n, dtype=np.int64)
+        np.minimum.at(first, comp, np.arange(n))
+        labels = np.where(core_mask, first[comp], -1)
+        return labels, core_mask
 
 
-def mutual_reachability_mst(x: np.ndarray, min_samples: int,
-                            dense_limit: int = 2500, graph_neighbors: int = 15,
-                            distances: np.ndarray | None = None
-                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """MST edges of the mutual reachability distance.
+def cluster_tree(x: np.ndarray, min_samples: int, dense_limit: int = 2500, graph_neighbors: int = 15,
+                 distances: np.ndarray | None = None) -> ClusterTree:
+    """The mutual reachability MST of ``x`` (module doc).
 
     Parameters
     ----------
     x : ndarray of shape (n, d)
     min_samples : int
     dense_limit : int
-        Up to this many points the tree is exact (all pairs); above it it is
-        built on the ``graph_neighbors``-nearest-neighbour graph.
+        Up to this many points (or when ``distances`` is given) the tree is
+        built on the all-pairs matrix (Prim); above, from the neighbour graph
+        with its parts bridged (:func:`_graph_mst`). Both give the same tree
+        (tested); the second needs O(n) memory.
     graph_neighbors : int
+        Neighbours per point in that graph.
     distances : ndarray of shape (n, n), optional
         All pairwise distances, when the caller has them already.
-
-    Returns
-    -------
-    rows, cols : ndarray of shape (e,), int
-        Endpoints of the edges (``e = n - 1`` when the tree is connected).
-    weights : ndarray of shape (e,)
     """
     n = len(x)
-    # A zero weight means "no edge" to scipy's MST: duplicates get a tiny link.
-    tiny = np.finfo(np.float64).tiny
+    k = min(min_samples, n)
     if distances is not None or n <= dense_limit:
         d = distances if distances is not None else squareform(pdist(x))
-        k = min(min_samples, n)
         core = np.partition(d, k - 1, axis=1)[:, k - 1]
         mr = np.maximum(d, np.maximum(core[:, None], core[None, :]))
-        return _prim(mr)
-    else:
-        k = min(max(graph_neighbors, min_samples), n)
-        nn = NearestNeighbors(n_neighbors=k).fit(x)
-        dist, idx = nn.kneighbors(x)
-        core = dist[:, min(min_samples, n) - 1]
-        rows = np.repeat(np.arange(n), k)
-        cols = idx.ravel()
-        w = np.maximum(dist.ravel(), np.maximum(core[rows], core[cols]))
-        keep = rows != cols
-        graph = coo_matrix((np.maximum(w[keep], tiny), (rows[keep], cols[keep])), shape=(n, n))
-        tree = minimum_spanning_tree(graph.tocsr()).tocoo()
-    return tree.row.astype(np.int64), tree.col.astype(np.int64), tree.data.astype(np.float64)
+        rows, cols, weights = _prim(mr)
+        return ClusterTree(rows, cols, weights, core)
+    return _graph_mst(np.asarray(x, dtype=np.float64), min_samples, graph_neighbors)
+
+
+def _graph_mst(x: np.ndarray, min_samples: int, graph_neighbors: int,
+               bridge_neighbors: int = 8) -> ClusterTree:
+    """Mutual reachability spanning tree from the k-nearest-neighbour graph, its parts bridged.
+
+    The minimum spanning forest of the ``graph_neighbors``-NN graph holds the short links; the
+    long links between its parts (between well separated clusters the graph has none) are added
+    by Boruvka's rule: each part is joined to the part holding the cheapest link leaving it,
+    over the ``bridge_neighbors`` nearest points outside the part of each of its points, until
+    one tree remains. Cost O(n log n) per round for the neighbour queries (rounds: the log of the
+    number of parts): a part of at most sqrt(n) points queries the tree of all points for
+    ``size + bridge_neighbors`` neighbours, a larger one builds a tree of the points outside it.
+
+    """
+    n = len(x)
+    k = min(max(graph_neighbors, min_samples), n)
+    everything = KDTree(x)
+    dist, idx = everything.query(x, k=k)
+    core = dist[:, min(min_samples, n) - 1]
+    src = np.repeat(np.arange(n), k)
+    dst = idx.ravel()
+    w = np.maximum(dist.ravel(), np.maximum(core[src], core[dst]))
+    keep = src != dst
+    # A zero weight means "no edge" to scipy's MST: duplicates get the tiniest link instead.
+    tiny = np.finfo(np.float64).tiny
+    forest = minimum_spanning_tree(coo_matrix((np.maximum(w[keep], tiny), (src[keep], dst[keep])),
+                                              shape=(n, n)).tocsr()).tocoo()
+    rows, cols, weights = [forest.row.astype(np.int64)], [forest.col.astype(np.int64)], [forest.data]
+    parts, label = connected_components(forest, directed=False)
+    small = int(np.sqrt(n))
+    while parts > 1:
+        best_w = np.full(parts, np.inf)
+        best_a = np.zeros(parts, dtype=np.int64)
+        best_b = np.zeros(parts, dtype=np.int64)
+        members = np.split(np.argsort(label, kind="stable"), np.cumsum(np.bincount(label, minlength=parts))[:-1])
+        for part, own in enumerate(members):
+            if len(own) <= small:
+                d, j = everything.query(x[own], k=min(n, len(own) + bridge_neighbors))
+                outside = label[j] != part
+                d = np.where(outside, d, np.inf)
+            else:
+                others = np.flatnonzero(label != part)
+                d, j = KDTree(x[others]).query(x[own], k=min(len(others), bridge_neighbors))
+                j = others[j]
+            mr = np.maximum(d, np.maximum(core[own][:, None], core[j]))
+            flat = int(np.argmin(mr))
+            a, b = divmod(flat, mr.shape[1])
+            best_w[part], best_a[part], best_b[part] = mr[a, b], own[a], j[a, b]
+        # Each part's cheapest link is in the tree (cut property); a link chosen by both of its
+        # parts is added once.
+        pairs = {}
+        for part in range(parts):
+            key = tuple(sorted((int(label[best_a[part]]), int(label[best_b[part]]))))
+            if key not in pairs or best_w[part] < pairs[key][2]:
+                pairs[key] = (best_a[part], best_b[part], best_w[part])
+        union = np.arange(parts)
+
+        def find(p: int) -> int:
+            while union[p] != p:
+                union[p] = union[union[p]]
+                p = union[p]
+            return p
+
+        for a, b, wt in sorted(pairs.values(), key=lambda e: e[2]):
+            ra, rb = find(int(label[a])), find(int(label[b]))
+            if ra == rb:
+                continue
+            union[rb] = ra
+            rows.append(np.array([a])), cols.append(np.array([b])), weights.append(np.array([wt]))
+        roots = np.array([find(p) for p in range(parts)])
+        _, label = np.unique(roots[label], return_inverse=True)
+        parts = int(label.max()) + 1
+    weights = np.concatenate(weights)
+    # Restore the true zero weight of duplicate points.
+    weights[weights <= tiny] = 0.0
+    return ClusterTree(np.concatenate(rows), np.concatenate(cols), weights, core)
 
 
 def silhouette(d: np.ndarray, labels: np.ndarray) -> float:
@@ -282,7 +378,7 @@ def _kruskal_merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarra
 def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, max_clusters: int = 40,
                dense_limit: int = 2500, distances: np.ndarray | None = None,
                silhouette_sample: int = 600, previous_clusters: int | None = None,
-               hysteresis_z: float = 0.0) -> EpsChoice:
+               hysteresis_z: float = 0.0, tree: ClusterTree | None = None) -> EpsChoice:
     """DBSCAN radius at the best separated cut of the cluster tree (module doc).
 
     Parameters
@@ -295,7 +391,7 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
     max_clusters : int
         Candidates are the cuts into at most this many clusters (plus one).
     dense_limit, distances :
-        See :func:`mutual_reachability_mst`.
+        See :func:`cluster_tree`.
     silhouette_sample : int
         Beyond this many core points the silhouette is computed on a seeded
         random sample of them (the same random order for every cut, so that
@@ -305,6 +401,8 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
     hysteresis_z : float
         Standard errors by which the best cut must beat the previous number
         of clusters' cut to replace it; 0 turns the hysteresis off.
+    tree : ClusterTree, optional
+        The tree of ``x``, when the caller has built it (:func:`cluster_tree`).
 
     Returns
     -------
@@ -314,15 +412,13 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
     n = len(x)
     if n < 2:
         return EpsChoice(_MIN_EPS, 0.0, "no-structure")
-    if distances is None and n <= dense_limit:
-        distances = squareform(pdist(x))
-    rows, cols, w = mutual_reachability_mst(x, min_samples, dense_limit=dense_limit, distances=distances)
+    if tree is None:
+        if distances is None and n <= dense_limit:
+            distances = squareform(pdist(x))
+        tree = cluster_tree(x, min_samples, dense_limit=dense_limit, distances=distances)
+    rows, cols, w, core = tree.rows, tree.cols, tree.weights, tree.core
     order = np.argsort(w, kind="stable")
     levels = w[order]
-    if distances is not None:
-        core = np.partition(distances, min(min_samples, n) - 1, axis=1)[:, min(min_samples, n) - 1]
-    else:
-        core = core_distances(x, min_samples)
     snapshots = _kruskal_merges(n, rows, cols, order, min_samples, max_clusters)
     if not snapshots:
         return EpsChoice(max(float(levels[0]) * 0.5, _MIN_EPS), 0.0, "no-structure")
