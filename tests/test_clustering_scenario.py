@@ -14,20 +14,6 @@ from sklearn.metrics import adjusted_rand_score
 
 from services.clustering.engine import MODALITIES, ClusteringEngine
 
-paper = pytest.importorskip("experiments.paper")
-scenario_mod = pytest.importorskip("services.simulator.scenario")
-pytest.importorskip("services.perception.pipeline")
-
-SEED = 0
-
-
-@pytest.fixture(scope="module")
-def scenario_features(request):
-    # The same cache as the experiment's tests: named after the code that makes the features.
-    scenario = scenario_mod.Scenario(SEED)
-    return scenario, paper.cached_features(scenario, request.config.cache.mkdir("simulated-features"), workers=2)
-
-
 def cluster_online(scenario, features):
     """Feed the situations in scenario order; per situation the store index of its first object
     (perception lists the largest first), the truth, the number of relabeled earlier situations

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 from sklearn.cluster import DBSCAN
-from sklearn.neighbors import KDTree, NearestNeighbors
+from sklearn.neighbors import NearestNeighbors
 
 NOISE = -1
 
@@ -112,47 +112,6 @@ class IncrementalDBSCAN:
             self._near_d2[border[ok]] = dj[ok] ** 2
         return self
 
-    @classmethod
-    def from_tree(cls, x: np.ndarray, eps: float, min_samples: int, tree) -> "IncrementalDBSCAN":
-        """Build from the mutual reachability tree of ``x`` (large stores).
-
-        The same clusters as :meth:`fit` (core points exactly, border points by the nearest-core
-        rule) without a radius query per point: the core points' clusters are the tree's cut at
-        ``eps`` (:meth:`~services.clustering.parameters.ClusterTree.dbscan_labels`), each border
-        point's nearest core point comes from one nearest-neighbour query, and only non-core
-        points (fewer than ``min_samples`` neighbours each) count their neighbours. A core
-        point's count is kept at ``min_samples``: insertions only ask whether a count reaches
-        that value.
-
-        Parameters
-        ----------
-        x : ndarray of shape (n, d)
-        eps, min_samples :
-            As the constructor.
-        tree : ClusterTree
-            :func:`~services.clustering.parameters.cluster_tree` of ``x`` with ``min_samples``.
-        """
-        x = np.asarray(x, dtype=np.float64)
-        n, d = x.shape
-        self = cls(eps, min_samples, d, capacity=max(1024, 2 * n))
-        self.n = n
-        self._x[:n] = x
-        self._near[:n] = -1
-        self._near_d2[:n] = np.inf
-        labels, core = tree.dbscan_labels(self.eps)
-        self._parent[:n] = np.where(core, labels, np.arange(n))
-        self._count[:n] = self.min_samples
-        border = np.flatnonzero(~core)
-        if len(border):
-            self._count[border] = KDTree(x).query_radius(x[border], self.eps, count_only=True)
-            if core.any():
-                core_idx = np.flatnonzero(core)
-                dist, j = KDTree(x[core_idx]).query(x[border], k=1)
-                ok = dist[:, 0] <= self.eps
-                self._near[border[ok]] = core_idx[j[ok, 0]]
-                self._near_d2[border[ok]] = dist[ok, 0] ** 2
-        return self
-
     # -- pickling (the clustering state's snapshot) -------------------------------------------
     _BUFFERS = ("_x", "_count", "_parent", "_near", "_near_d2")
 
@@ -223,6 +182,29 @@ class IncrementalDBSCAN:
         x = np.empty((cap, self._x.shape[1]), dtype=np.float64)
         x[:self.n] = self._x[:self.n]
         self._x = x
+
+    def nearest_core(self, z: np.ndarray, chunk: int = 4096) -> np.ndarray:
+        """For each point of ``z`` (m, d) the index of its nearest core point within ``eps``, else -1.
+
+        The border rule, applied to points that are not stored (:mod:`.refit`'s percepts
+        outside the model). Brute force in chunks: the stored points are a bounded model.
+        """
+        z = np.asarray(z, dtype=np.float64)
+        out = np.full(len(z), -1, dtype=np.int64)
+        core_idx = np.flatnonzero(self.core_mask())
+        if len(core_idx) == 0 or len(z) == 0:
+            return out
+        c = self._x[core_idx]
+        c2 = np.einsum("ij,ij->i", c, c)
+        for lo in range(0, len(z), chunk):
+            q = z[lo:lo + chunk]
+            d2 = np.einsum("ij,ij->i", q, q)[:, None] + c2[None, :] - 2.0 * (q @ c.T)
+            j = np.argmin(d2, axis=1)
+            # The expansion above rounds; the winner's distance is recomputed exactly.
+            diff = q - c[j]
+            ok = np.einsum("ij,ij->i", diff, diff) <= self._eps2
+            out[lo:lo + chunk] = np.where(ok, core_idx[j], -1)
+        return out
 
     def _within(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         diff = self._x[:self.n] - p

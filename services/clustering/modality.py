@@ -23,8 +23,10 @@ baseline). After every update the clusters are matched to the previous IDs
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
+
 from .embedding import HISTOGRAM
 from .identities import NOISE, match_ids
 from .refit import BackgroundRefit, FitInfo, Model, fit_model
@@ -56,9 +58,9 @@ class ModalityConfig:
         Below this many percepts every update is a full refit.
     refit_growth : float
         Refit when the store has grown by this fraction since the last fit.
-    dense_limit : int
-        Up to this many percepts a refit works on the all-pairs distance
-        matrix; above it on neighbour graphs (the same tree, O(n) memory).
+    model_size : int
+        Percepts in the model a refit clusters (:mod:`.refit`): every stored
+        percept up to this many, a sample with a quota per cluster beyond.
     refit_lag : float
         A refit started at ``n`` percepts is swapped in at
         ``n * (1 + refit_growth * refit_lag)``: the share of the growth
@@ -84,7 +86,7 @@ class ModalityConfig:
     strategy: str = "incremental"
     full_below: int = 300
     refit_growth: float = 0.25
-    dense_limit: int = 2500
+    model_size: int = 2500
     refit_lag: float = 0.5
     background: bool = True
     outlier_factor: float = 5.0
@@ -158,8 +160,10 @@ class ModalityClusterer:
         """The live model's embedding (None before the first fit)."""
         return self._model.embedding if self._model is not None else None
 
-    def _fit(self, x: np.ndarray) -> Model:
-        return fit_model(self.config, x, self.fit_info.clusters or None)
+    def _fit(self):
+        """The refit of the store as it stands now (a picklable callable of the raw features)."""
+        return partial(fit_model, self.config, previous_clusters=self.fit_info.clusters or None,
+                       ids=self.ids.copy())
 
     def _in_place(self) -> bool:
         c = self.config
@@ -176,10 +180,10 @@ class ModalityClusterer:
         c = self.config
         if self._pending is None and self.n >= self.fit_info.n * (1.0 + c.refit_growth):
             swap_at = int(np.ceil(self.n * (1.0 + c.refit_growth * c.refit_lag)))
-            self._pending = BackgroundRefit(self._fit, lambda: self.features, self.n, swap_at, c.background)
+            self._pending = BackgroundRefit(self._fit(), lambda: self.features, self.n, swap_at, c.background)
         elif self._pending is not None:
             if self._pending.restored:
-                self._pending.attach(self._fit, lambda: self.features, c.background)
+                self._pending.attach(lambda: self.features, c.background)
             self._pending.stored()
 
     def update(self) -> np.ndarray:
@@ -198,14 +202,14 @@ class ModalityClusterer:
             if self._pending is not None:
                 self._pending.cancel()
                 self._pending = None
-            self._swap(self._fit(self.features))
+            self._swap(self._fit()(self.features))
         else:
             self._model.insert(self.features[self._model.clustered:])
             self._schedule()
             if self._pending is not None and self.n >= self._pending.swap_at:
                 pending, self._pending = self._pending, None
                 self._swap(pending.result(self.n))
-        labels = self._model.dbscan.labels()
+        labels = self._model.labels()
         previous = self.ids
         # A snapshot from before tenure was kept restores none: every old percept counts alike.
         tenure = self.tenure if len(self.tenure) == len(previous) else (previous != NOISE).astype(np.int64)

@@ -45,17 +45,15 @@ situations per 125-situation run).
   ``eps`` is put below the shortest link: every percept is noise until the
   data show a scale.
 
-The tree is the same at every size. Up to ``dense_limit`` percepts it is
-computed on the all-pairs distance matrix; beyond, from the
-k-nearest-neighbour graph, whose parts are then bridged by their cheapest
-links (Boruvka's rule; O(n) memory). The graph alone is not enough: between
-well separated clusters it has no edge at all, so exactly the long links that
-the cuts are made of are missing, and the rule falls back to "one structure"
-at the scale of a cluster's inside (measured: five separated classes, ARI 1.0
-up to 2,500 percepts and 0.0-0.6 beyond, where the graph alone took over).
-Above ``dense_limit`` DBSCAN's labels are read off the same tree
-(:meth:`ClusterTree.dbscan_labels`) rather than from materialized
-neighbourhoods.
+The tree is always exact: it is built from all pairwise distances of the
+percepts it is given, which the caller bounds (:mod:`.refit` fits a model of at
+most ``model_size`` percepts). An approximate tree over the
+k-nearest-neighbour graph, once used for large stores, is not an option:
+between well separated clusters that graph has no edge at all, so exactly the
+long links the cuts are made of are missing, and the rule fell back to "one
+structure" at the scale of a cluster's inside (measured: five separated
+classes, ARI 1.0 up to 2,500 percepts and 0.0-0.6 beyond, where the graph took
+over).
 """
 
 from __future__ import annotations
@@ -63,10 +61,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 from scipy.spatial.distance import pdist, squareform
-from sklearn.neighbors import KDTree, NearestNeighbors
 
 # DBSCAN needs eps > 0; "below every link" for identical points.
 _MIN_EPS = 1e-12
@@ -127,137 +122,24 @@ class ClusterTree:
     weights: np.ndarray
     core: np.ndarray
 
-    def dbscan_labels(self, eps: float) -> tuple[np.ndarray, np.ndarray]:
-        """DBSCAN's clusters of core points at radius ``eps``, read off the tree.
 
-        For core points DBSCAN at ``eps`` is the cut of this tree at ``eps`` (Campello et al.
-        2013): two core points share a cluster iff a path of edges of weight ``<= eps`` joins
-        them (an edge's weight is at least both its ends' core distances, so such a path runs
-        through core points only). No neighbourhood is materialized, which at 100k percepts in
-        a few well separated clusters would be tens of thousands of neighbours per point.
-
-        Returns
-        -------
-        labels : ndarray of shape (n,), int
-            The cluster of every core point (the index of one of its points), -1 elsewhere.
-        core_mask : ndarray of shape (n,), bool
-        """
-        n = len(self.core)
-        core_mask = self.core <= eps
-        short = self.weights <= eps
-        graph = coo_matrix((np.ones(int(short.sum())), (self.rows[short], self.cols[short])), shape=(n, n))
-        _, comp = connected_components(graph, directed=False)
-        # Label a cluster by its lowest point index: the same labels whatever the edge order.
-        first = np.full(comp.max() + 1 if n else 0, n, dtype=np.int64)
-        np.minimum.at(first, comp, np.arange(n))
-        labels = np.where(core_mask, first[comp], -1)
-        return labels, core_mask
-
-
-def cluster_tree(x: np.ndarray, min_samples: int, dense_limit: int = 2500, graph_neighbors: int = 15,
-                 distances: np.ndarray | None = None) -> ClusterTree:
-    """The mutual reachability MST of ``x`` (module doc).
+def cluster_tree(x: np.ndarray, min_samples: int, distances: np.ndarray | None = None) -> ClusterTree:
+    """The mutual reachability MST of ``x`` (module doc), from all pairwise distances.
 
     Parameters
     ----------
     x : ndarray of shape (n, d)
     min_samples : int
-    dense_limit : int
-        Up to this many points (or when ``distances`` is given) the tree is
-        built on the all-pairs matrix (Prim); above, from the neighbour graph
-        with its parts bridged (:func:`_graph_mst`). Both give the same tree
-        (tested); the second needs O(n) memory.
-    graph_neighbors : int
-        Neighbours per point in that graph.
     distances : ndarray of shape (n, n), optional
         All pairwise distances, when the caller has them already.
     """
     n = len(x)
     k = min(min_samples, n)
-    if distances is not None or n <= dense_limit:
-        d = distances if distances is not None else squareform(pdist(x))
-        core = np.partition(d, k - 1, axis=1)[:, k - 1]
-        mr = np.maximum(d, np.maximum(core[:, None], core[None, :]))
-        rows, cols, weights = _prim(mr)
-        return ClusterTree(rows, cols, weights, core)
-    return _graph_mst(np.asarray(x, dtype=np.float64), min_samples, graph_neighbors)
-
-
-def _graph_mst(x: np.ndarray, min_samples: int, graph_neighbors: int,
-               bridge_neighbors: int = 8) -> ClusterTree:
-    """Mutual reachability spanning tree from the k-nearest-neighbour graph, its parts bridged.
-
-    The minimum spanning forest of the ``graph_neighbors``-NN graph holds the short links; the
-    long links between its parts (between well separated clusters the graph has none) are added
-    by Boruvka's rule: each part is joined to the part holding the cheapest link leaving it,
-    over the ``bridge_neighbors`` nearest points outside the part of each of its points, until
-    one tree remains. Cost O(n log n) per round for the neighbour queries (rounds: the log of the
-    number of parts): a part of at most sqrt(n) points queries the tree of all points for
-    ``size + bridge_neighbors`` neighbours, a larger one builds a tree of the points outside it.
-
-    """
-    n = len(x)
-    k = min(max(graph_neighbors, min_samples), n)
-    everything = KDTree(x)
-    dist, idx = everything.query(x, k=k)
-    core = dist[:, min(min_samples, n) - 1]
-    src = np.repeat(np.arange(n), k)
-    dst = idx.ravel()
-    w = np.maximum(dist.ravel(), np.maximum(core[src], core[dst]))
-    keep = src != dst
-    # A zero weight means "no edge" to scipy's MST: duplicates get the tiniest link instead.
-    tiny = np.finfo(np.float64).tiny
-    forest = minimum_spanning_tree(coo_matrix((np.maximum(w[keep], tiny), (src[keep], dst[keep])),
-                                              shape=(n, n)).tocsr()).tocoo()
-    rows, cols, weights = [forest.row.astype(np.int64)], [forest.col.astype(np.int64)], [forest.data]
-    parts, label = connected_components(forest, directed=False)
-    small = int(np.sqrt(n))
-    while parts > 1:
-        best_w = np.full(parts, np.inf)
-        best_a = np.zeros(parts, dtype=np.int64)
-        best_b = np.zeros(parts, dtype=np.int64)
-        members = np.split(np.argsort(label, kind="stable"), np.cumsum(np.bincount(label, minlength=parts))[:-1])
-        for part, own in enumerate(members):
-            if len(own) <= small:
-                d, j = everything.query(x[own], k=min(n, len(own) + bridge_neighbors))
-                outside = label[j] != part
-                d = np.where(outside, d, np.inf)
-            else:
-                others = np.flatnonzero(label != part)
-                d, j = KDTree(x[others]).query(x[own], k=min(len(others), bridge_neighbors))
-                j = others[j]
-            mr = np.maximum(d, np.maximum(core[own][:, None], core[j]))
-            flat = int(np.argmin(mr))
-            a, b = divmod(flat, mr.shape[1])
-            best_w[part], best_a[part], best_b[part] = mr[a, b], own[a], j[a, b]
-        # Each part's cheapest link is in the tree (cut property); a link chosen by both of its
-        # parts is added once.
-        pairs = {}
-        for part in range(parts):
-            key = tuple(sorted((int(label[best_a[part]]), int(label[best_b[part]]))))
-            if key not in pairs or best_w[part] < pairs[key][2]:
-                pairs[key] = (best_a[part], best_b[part], best_w[part])
-        union = np.arange(parts)
-
-        def find(p: int) -> int:
-            while union[p] != p:
-                union[p] = union[union[p]]
-                p = union[p]
-            return p
-
-        for a, b, wt in sorted(pairs.values(), key=lambda e: e[2]):
-            ra, rb = find(int(label[a])), find(int(label[b]))
-            if ra == rb:
-                continue
-            union[rb] = ra
-            rows.append(np.array([a])), cols.append(np.array([b])), weights.append(np.array([wt]))
-        roots = np.array([find(p) for p in range(parts)])
-        _, label = np.unique(roots[label], return_inverse=True)
-        parts = int(label.max()) + 1
-    weights = np.concatenate(weights)
-    # Restore the true zero weight of duplicate points.
-    weights[weights <= tiny] = 0.0
-    return ClusterTree(np.concatenate(rows), np.concatenate(cols), weights, core)
+    d = distances if distances is not None else squareform(pdist(x))
+    core = np.partition(d, k - 1, axis=1)[:, k - 1]
+    mr = np.maximum(d, np.maximum(core[:, None], core[None, :]))
+    rows, cols, weights = _prim(mr)
+    return ClusterTree(rows, cols, weights, core)
 
 
 def silhouette(d: np.ndarray, labels: np.ndarray) -> float:
@@ -334,10 +216,10 @@ def _roots(parent: np.ndarray) -> np.ndarray:
         r = nxt
 
 
-def _kruskal_merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarray, min_size: int,
-                    keep_last: int) -> list[tuple[int, np.ndarray]]:
-    """Walk the MST edges in order; at each of the last ``keep_last`` cluster merges return
-    ``(position, component root of every point just before the merge)``."""
+def _merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarray,
+            min_size: int) -> tuple[list[int], list[tuple[int, int, int]]]:
+    """Walk the MST edges in ``order``: the positions of the cluster merges (an edge joining two
+    groups of at least ``min_size`` points) and every union ``(position, root, absorbed root)``."""
     parent = np.arange(n)
     size = np.ones(n, dtype=np.int64)
 
@@ -362,6 +244,22 @@ def _kruskal_merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarra
         steps.append((pos, ra, rb))
         parent[rb] = ra
         size[ra] += size[rb]
+    return merge_pos, steps
+
+
+def top_merge_level(tree: ClusterTree, min_size: int) -> float:
+    """The level of the tree's last cluster merge (two groups of at least ``min_size`` points);
+    0 when there is none. Above it a point is noise at every radius the eps rule can choose."""
+    order = np.argsort(tree.weights, kind="stable")
+    merge_pos, _ = _merges(len(tree.core), tree.rows, tree.cols, order, min_size)
+    return float(tree.weights[order][merge_pos[-1]]) if merge_pos else 0.0
+
+
+def _kruskal_merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarray, min_size: int,
+                    keep_last: int) -> list[tuple[int, np.ndarray]]:
+    """At each of the last ``keep_last`` cluster merges: ``(position, component root of every
+    point just before the merge)``."""
+    merge_pos, steps = _merges(n, rows, cols, order, min_size)
     wanted = set(merge_pos[-keep_last:])
     if not wanted:
         return []
@@ -376,8 +274,7 @@ def _kruskal_merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarra
 
 
 def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, max_clusters: int = 40,
-               dense_limit: int = 2500, distances: np.ndarray | None = None,
-               silhouette_sample: int = 600, previous_clusters: int | None = None,
+               distances: np.ndarray | None = None, silhouette_sample: int = 600, previous_clusters: int | None = None,
                hysteresis_z: float = 0.0, tree: ClusterTree | None = None) -> EpsChoice:
     """DBSCAN radius at the best separated cut of the cluster tree (module doc).
 
@@ -390,8 +287,8 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
         Score a cut must beat to count as structure.
     max_clusters : int
         Candidates are the cuts into at most this many clusters (plus one).
-    dense_limit, distances :
-        See :func:`cluster_tree`.
+    distances : ndarray of shape (n, n), optional
+        All pairwise distances of ``x``, when the caller has them.
     silhouette_sample : int
         Beyond this many core points the silhouette is computed on a seeded
         random sample of them (the same random order for every cut, so that
@@ -412,10 +309,10 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
     n = len(x)
     if n < 2:
         return EpsChoice(_MIN_EPS, 0.0, "no-structure")
+    if distances is None:
+        distances = squareform(pdist(x))
     if tree is None:
-        if distances is None and n <= dense_limit:
-            distances = squareform(pdist(x))
-        tree = cluster_tree(x, min_samples, dense_limit=dense_limit, distances=distances)
+        tree = cluster_tree(x, min_samples, distances=distances)
     rows, cols, w, core = tree.rows, tree.cols, tree.weights, tree.core
     order = np.argsort(w, kind="stable")
     levels = w[order]

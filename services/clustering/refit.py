@@ -3,7 +3,22 @@
 A *model* is what a refit produces from the first ``n`` stored percepts: the
 embedding (scaling + PCA, :mod:`.embedding`), the data-driven ``min_samples``
 and ``eps`` (:mod:`.parameters`) and an :class:`~.incremental.IncrementalDBSCAN`
-holding those percepts, into which later percepts are inserted one at a time.
+of the model's percepts, into which later percepts are inserted one at a time.
+
+**A bounded model.** The model's percepts are every stored percept up to
+``model_size``; beyond, a seeded sample of at most ``model_size`` that gives
+every current cluster, and the noise, an equal quota (:func:`model_sample`:
+a cluster with fewer percepts than its quota brings them all), so a rare or
+new percept is as present in the model as a common one. A percept outside
+the model takes the cluster of its nearest core percept within ``eps`` — the
+rule DBSCAN applies to every non-core point — or is noise. New percepts enter
+the model while it has room; once it is full, only those that no core
+percept reaches (a new object, a new action: what the model does not know
+yet) enter it, up to twice ``model_size``, so that they can form a cluster
+before the next refit. Below ``model_size`` percepts this is DBSCAN over every
+percept, exactly; above, the cost of a refit and of a situation, and the
+memory of the model, no longer grow with the store: the cluster tree is
+always built from all pairs of the model's percepts (:mod:`.parameters`).
 
 **Outliers do not fit the model.** The embedding is fitted twice: once on every
 percept, then again without the percepts that are isolated in that first
@@ -39,7 +54,7 @@ from sklearn.neighbors import NearestNeighbors
 
 from .embedding import Embedding
 from .incremental import IncrementalDBSCAN
-from .parameters import choose_eps, cluster_tree, default_min_samples
+from .parameters import choose_eps, cluster_tree, default_min_samples, top_merge_level
 
 
 @dataclass
@@ -72,31 +87,101 @@ class FitInfo:
     outliers: int = 0
 
 
-@dataclass
 class Model:
-    """A fitted embedding and DBSCAN of one modality.
+    """A fitted embedding and DBSCAN of one modality, and where every stored percept falls.
 
-    Attributes
+    Parameters
     ----------
     embedding : Embedding
     dbscan : IncrementalDBSCAN
-        Holds the first ``clustered`` percepts, embedded.
+        The model's percepts, embedded.
     info : FitInfo
-    clustered : int
+    member : ndarray of shape (n,), int
+        Each stored percept's index in ``dbscan``, -1 when it is outside the model.
+    anchor : ndarray of shape (n,), int
+        For a percept outside the model, its nearest core percept's index in
+        ``dbscan`` (within ``eps``), -1 (noise) when none.
+    size : int
+        ``model_size``: new percepts enter the model while it holds fewer.
     """
 
-    embedding: Embedding
-    dbscan: IncrementalDBSCAN
-    info: FitInfo
-    clustered: int
+    def __init__(self, embedding: Embedding, dbscan: IncrementalDBSCAN, info: FitInfo, member: np.ndarray,
+                 anchor: np.ndarray, size: int):
+        self.embedding, self.dbscan, self.info, self.size = embedding, dbscan, info, int(size)
+        self._member = np.asarray(member, dtype=np.int64)
+        self._anchor = np.asarray(anchor, dtype=np.int64)
+        self.clustered = len(self._member)
 
     def insert(self, x: np.ndarray) -> None:
-        """Embed the next percepts, shape (k, dim), and insert them in order."""
+        """Embed the next percepts, shape (k, dim), and place them in order (module doc)."""
         if len(x) == 0:
             return
+        need = self.clustered + len(x)
+        if need > len(self._member):
+            cap = max(need, 2 * len(self._member), 64)
+            for name in ("_member", "_anchor"):
+                grown = np.full(cap, -1, dtype=np.int64)
+                grown[:self.clustered] = getattr(self, name)[:self.clustered]
+                setattr(self, name, grown)
         for p in self.embedding.transform(x):
-            self.dbscan.insert(p)
-        self.clustered += len(x)
+            i = self.clustered
+            near = -1 if self.dbscan.n < self.size else int(self.dbscan.nearest_core(p[None, :])[0])
+            if near < 0 and self.dbscan.n < 2 * self.size:
+                self._member[i], self._anchor[i] = self.dbscan.insert(p), -1
+            else:
+                self._member[i], self._anchor[i] = -1, near
+            self.clustered += 1
+
+    def labels(self) -> np.ndarray:
+        """Cluster label of every stored percept, shape (n,): -1 noise."""
+        inner = self.dbscan.labels()
+        member, anchor = self._member[:self.clustered], self._anchor[:self.clustered]
+        out = np.full(self.clustered, -1, dtype=np.int64)
+        m = member >= 0
+        out[m] = inner[member[m]]
+        a = anchor >= 0
+        out[a] = inner[anchor[a]]
+        return out
+
+
+def model_sample(ids: np.ndarray, n: int, size: int, seed: int = 0) -> np.ndarray:
+    """Which of ``n`` stored percepts make the model: all when ``n <= size``; else at most ``size``,
+    with an equal quota for every current ID and for the noise (water-filling: a group smaller
+    than its quota brings all of its percepts, the rest is shared among the others).
+
+    Parameters
+    ----------
+    ids : ndarray of shape (m,), int
+        Current IDs of the first ``m <= n`` percepts (-1 noise); later ones count as noise.
+    n, size : int
+    seed : int
+
+    Returns
+    -------
+    ndarray of shape (k,), int, sorted
+    """
+    if n <= size:
+        return np.arange(n)
+    groups = np.full(n, -1, dtype=np.int64)
+    groups[:len(ids)] = ids[:n]
+    values, inverse, counts = np.unique(groups, return_inverse=True, return_counts=True)
+    quota = np.zeros(len(values), dtype=np.int64)
+    left, open_ = size, np.ones(len(values), dtype=bool)
+    while left > 0 and open_.any():
+        share = max(1, left // int(open_.sum()))
+        for g in np.flatnonzero(open_):
+            take = min(share, counts[g] - quota[g], left)
+            quota[g] += take
+            left -= take
+            if quota[g] == counts[g]:
+                open_[g] = False
+            if left == 0:
+                break
+    rng = np.random.default_rng([seed, n])
+    order = np.argsort(inverse, kind="stable")
+    starts = np.r_[0, np.cumsum(counts)[:-1]]
+    chosen = [rng.choice(order[s:s + c], q, replace=False) for s, c, q in zip(starts, counts, quota) if q]
+    return np.sort(np.concatenate(chosen))
 
 
 def _embedding(config, x: np.ndarray) -> Embedding:
@@ -130,36 +215,11 @@ def isolated(z: np.ndarray, min_samples: int, factor: float) -> np.ndarray:
     far = core > factor * max(float(np.median(core)), 1e-12)
     if not far.any():
         return far
-    tree = cluster_tree(z, min_samples)
-    order = np.argsort(tree.weights, kind="stable")
-    top = _top_merge_level(n, tree.rows[order], tree.cols[order], tree.weights[order], min_samples)
-    return far & (core > top)
+    return far & (core > top_merge_level(cluster_tree(z, min_samples), min_samples))
 
 
-def _top_merge_level(n: int, rows: np.ndarray, cols: np.ndarray, weights: np.ndarray, m: int) -> float:
-    """The weight of the last sorted tree edge joining two groups of at least ``m`` points."""
-    parent = np.arange(n)
-    size = np.ones(n, dtype=np.int64)
-
-    def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    top = 0.0
-    for a, b, w in zip(rows.tolist(), cols.tolist(), weights.tolist()):
-        ra, rb = find(a), find(b)
-        if size[ra] >= m and size[rb] >= m:
-            top = w
-        if size[ra] < size[rb]:
-            ra, rb = rb, ra
-        parent[rb] = ra
-        size[ra] += size[rb]
-    return top
-
-
-def fit_model(config, x: np.ndarray, previous_clusters: int | None) -> Model:
+def fit_model(config, x: np.ndarray, previous_clusters: int | None = None,
+              ids: np.ndarray | None = None, chunk: int = 8192) -> Model:
     """Refit one modality on its stored percepts (pure: the same input gives the same model).
 
     Parameters
@@ -169,37 +229,43 @@ def fit_model(config, x: np.ndarray, previous_clusters: int | None) -> Model:
         Raw features.
     previous_clusters : int or None
         The number of clusters of the previous fit (the eps rule's hysteresis).
+    ids : ndarray of shape (m,), optional
+        The current IDs, for the model's sample (:func:`model_sample`).
+    chunk : int
+        Percepts outside the model are embedded and placed this many at a time.
     """
     n = len(x)
-    emb = _embedding(config, x)
-    z = emb.transform(x)
-    m = config.min_samples or default_min_samples(n, emb.dimension)
+    sample = model_sample(np.empty(0, np.int64) if ids is None else ids, n, config.model_size)
+    xs = x[sample]
+    emb = _embedding(config, xs)
+    zs = emb.transform(xs)
+    m = config.min_samples or default_min_samples(len(sample), emb.dimension)
     outliers = 0
     if config.outlier_factor:
-        out = isolated(z, m, config.outlier_factor)
+        out = isolated(zs, m, config.outlier_factor)
         if out.any():
             outliers = int(out.sum())
-            emb = _embedding(config, x[~out])
-            z = emb.transform(x)
-            m = config.min_samples or default_min_samples(n, emb.dimension)
-    dense = n <= config.dense_limit
-    # Small stores: one all-pairs matrix serves the tree, the eps rule and DBSCAN.
-    d = squareform(pdist(z)) if dense else None
-    tree = None
+            emb = _embedding(config, xs[~out])
+            zs = emb.transform(xs)
+            m = config.min_samples or default_min_samples(len(sample), emb.dimension)
+    d = squareform(pdist(zs))
     if config.eps is not None:
         eps, reason, score, clusters = float(config.eps), "configured", 0.0, 0
     else:
-        tree = cluster_tree(z, m, dense_limit=config.dense_limit, distances=d)
-        choice = choose_eps(z, m, min_silhouette=config.min_silhouette, max_clusters=config.max_clusters,
-                            dense_limit=config.dense_limit, distances=d, previous_clusters=previous_clusters,
-                            hysteresis_z=config.hysteresis_z, tree=tree)
+        choice = choose_eps(zs, m, min_silhouette=config.min_silhouette, max_clusters=config.max_clusters,
+                            distances=d, previous_clusters=previous_clusters,
+                            hysteresis_z=config.hysteresis_z)
         eps, reason, score, clusters = choice.eps, choice.reason, choice.score, choice.clusters
-    if dense:
-        dbscan = IncrementalDBSCAN.fit(z, eps, m, distances=d)
-    else:
-        dbscan = IncrementalDBSCAN.from_tree(z, eps, m, tree if tree is not None else cluster_tree(z, m, 0))
+    dbscan = IncrementalDBSCAN.fit(zs, eps, m, distances=d)
+    member = np.full(n, -1, dtype=np.int64)
+    member[sample] = np.arange(len(sample))
+    anchor = np.full(n, -1, dtype=np.int64)
+    rest = np.flatnonzero(member < 0)
+    for lo in range(0, len(rest), chunk):
+        part = rest[lo:lo + chunk]
+        anchor[part] = dbscan.nearest_core(emb.transform(x[part]))
     info = FitInfo(n, emb.dimension, eps, m, reason, score, clusters, outliers)
-    return Model(emb, dbscan, info, n)
+    return Model(emb, dbscan, info, member, anchor, config.model_size)
 
 
 class BackgroundRefit:
@@ -208,7 +274,8 @@ class BackgroundRefit:
     Parameters
     ----------
     fit : callable
-        ``fit(x) -> Model`` for raw features ``x`` of shape (n, dim).
+        ``fit(x) -> Model`` for raw features ``x`` of shape (n, dim); picklable (a
+        ``functools.partial`` of :func:`fit_model`), so that a snapshot keeps it.
     store : callable
         ``store() -> ndarray`` of shape (n_now, dim): every percept stored so far (grows).
     n : int
@@ -234,23 +301,24 @@ class BackgroundRefit:
             self._thread.start()
 
     def __getstate__(self) -> dict:
-        # A snapshot keeps what the refit is of; the restored engine computes it again.
-        return {"n": self.n, "swap_at": self.swap_at}
+        # A snapshot keeps what the refit is of (``fit`` is a picklable partial); the restored
+        # engine computes it again: the same model.
+        return {"n": self.n, "swap_at": self.swap_at, "_fit": self._fit}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self._fit = self._store = None
+        self._store = None
         self._model, self._error, self._thread = None, None, None
         self._stop, self._more = threading.Event(), threading.Event()
 
     @property
     def restored(self) -> bool:
-        """Unpickled from a snapshot: no computation attached yet (see :meth:`attach`)."""
-        return self._fit is None
+        """Unpickled from a snapshot: not attached to a store yet (see :meth:`attach`)."""
+        return self._store is None
 
-    def attach(self, fit, store, background: bool = True) -> None:
-        """Give a restored refit its computation again."""
-        self.__init__(fit, store, self.n, self.swap_at, background)
+    def attach(self, store, background: bool = True) -> None:
+        """Give a restored refit its store again, and start it."""
+        self.__init__(self._fit, store, self.n, self.swap_at, background)
 
     def stored(self) -> None:
         """Tell the thread that more percepts are stored (it catches up with them)."""

@@ -1,0 +1,89 @@
+"""Clustering that holds at any size: separated classes stay separated past the size where the
+model stops holding every percept (the collapse this catches: ARI 1.0 up to 2,500 percepts and
+0.0-0.6 beyond, when the cluster tree was taken over the neighbour graph there), a percept met late
+and rarely still gets its cluster, and refits in the background give what refits in place give.
+
+The full-size check (ARI every 500 situations up to 20,000, and at 100k) is
+``benchmarks/bench_clustering.py --ari``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.metrics import adjusted_rand_score
+
+from services.clustering.engine import MODALITIES, ClusteringEngine, default_configs
+from services.clustering.refit import model_sample
+
+def separated_situations(n, seed=0, classes=5):
+    """Five shapes, colours and actions, well separated (histograms and 30-vectors)."""
+    rng = np.random.default_rng(seed)
+    shape_base = rng.dirichlet(np.full(308, 0.2), size=classes)
+    color_base = rng.dirichlet(np.full(28, 0.2), size=classes)
+    action_base = rng.normal(0, 1, (classes, 30))
+    truth = rng.integers(0, classes, (n, 3))
+    shapes = np.stack([rng.dirichlet(shape_base[c] * 2000 + 1e-3) for c in truth[:, 0]]).astype(np.float32)
+    colors = np.stack([rng.dirichlet(color_base[c] * 2000 + 1e-3) for c in truth[:, 1]]).astype(np.float32)
+    actions = (action_base[truth[:, 2]] + rng.normal(0, 0.05, (n, 30))).astype(np.float32)
+    return shapes, colors, actions, truth
+
+
+def ari(engine, truth, modality):
+    labels = engine.labels(modality)
+    noise = labels < 0
+    labels[noise] = -1 - np.arange(noise.sum())  # noise never counts as agreement
+    return adjusted_rand_score(truth[:len(labels), MODALITIES.index(modality)], labels)
+
+
+def test_separated_classes_stay_separated_past_the_model_size():
+    """Small limits so that every regime is crossed: full runs below 100, incremental steps and
+    background refits above, a sampled model above 300."""
+    n = 1500
+    shapes, colors, actions, truth = separated_situations(n)
+    engine = ClusteringEngine(default_configs(full_below=100, model_size=300))
+    for i in range(n):
+        engine.add_situation(f"s{i}", [(shapes[i], colors[i])], actions[i])
+        if (i + 1) % 250 == 0:
+            for m in MODALITIES:
+                assert ari(engine, truth, m) >= 0.99, (i + 1, m, engine.modalities[m].fit_info)
+    assert all(engine.modalities[m].fit_info.n > 300 for m in MODALITIES)
+
+
+def test_a_background_refit_gives_the_in_place_result():
+    n = 700
+    shapes, colors, actions, _ = separated_situations(n, seed=1)
+    engines = [ClusteringEngine(default_configs(full_below=60, model_size=200, background=b)) for b in (True, False)]
+    for i in range(n):
+        out = [e.add_situation(f"s{i}", [(shapes[i], colors[i])], actions[i]) for e in engines]
+        assert out[0] == out[1], i
+    assert [e.modalities["action"].fit_info for e in engines][0] == engines[1].modalities["action"].fit_info
+    assert engines[0].modalities["action"].fit_info.n > 200
+
+
+def test_a_percept_met_late_and_rarely_gets_its_cluster():
+    """A sixth action first shown after 1,200 situations of five, 25 times among 600: with the model
+    full, the percepts no cluster reaches still enter it, and a refit's sample gives them their
+    quota."""
+    shapes, colors, actions, truth = separated_situations(1800, seed=2, classes=6)
+    late = np.flatnonzero(truth[:, 2] == 5)
+    early = np.setdiff1d(np.arange(1800), late)
+    order = np.r_[early[:1200], np.sort(np.r_[early[1200:1775], late[:25]])]
+    engine = ClusteringEngine(default_configs(full_below=100, model_size=300))
+    for k, i in enumerate(order):
+        engine.add_situation(f"s{k}", [(shapes[i], colors[i])], actions[i])
+    labels = engine.labels("action")
+    new = labels[np.isin(order, late[:25])]
+    assert (new >= 0).mean() >= 0.8 and len(set(new[new >= 0])) == 1
+    assert not set(new[new >= 0]) & set(labels[~np.isin(order, late[:25])])
+    assert ari(engine, truth[order], "action") >= 0.99
+
+
+def test_model_sample_gives_every_cluster_and_the_noise_a_quota():
+    ids = np.r_[np.zeros(900, int), np.ones(90, int), np.full(10, -1)]
+    chosen = model_sample(ids, 1000, 200)
+    assert len(chosen) == 200 and np.all(np.diff(chosen) > 0)
+    counts = np.bincount(ids[chosen] + 1, minlength=3)
+    # Water-filling: the noise (10) and the small cluster (90) bring all; the large one the rest.
+    assert counts.tolist() == [10, 100, 90]
+    assert np.array_equal(chosen, model_sample(ids, 1000, 200))  # seeded
+    assert np.array_equal(model_sample(ids, 150, 200), np.arange(150))
