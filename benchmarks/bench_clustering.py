@@ -14,6 +14,12 @@ Dirichlet around a per-class histogram, action = 30 values around a per-class ve
 Gaussian noise. One object and one action per situation, so ``n`` stored percepts per modality.
 
     .venv/bin/python benchmarks/bench_clustering.py [--sizes 1000 10000 100000] [--situations 30]
+    .venv/bin/python benchmarks/bench_clustering.py --ari 20000 [--ari-every 500] [--sized]
+
+``--ari N`` instead feeds ``N`` situations of separated percepts (``experiments.synthetic``: five
+shapes, colours and actions) one at a time, as a robot would, and prints the ARI per modality,
+the number of clusters, the model's size and the ms per situation (median, max) every
+``--ari-every`` situations: the clusters must not change with the size of the store.
 
 Prints, per size: median ms per situation of each strategy and their ratio, the refit time and
 its amortized share. ``full`` at 100k is timed on fewer situations (``--full-situations``).
@@ -26,7 +32,10 @@ import time
 
 import numpy as np
 
-from services.clustering.engine import ClusteringEngine, default_configs
+from sklearn.metrics import adjusted_rand_score
+
+from experiments.synthetic import separated
+from services.clustering.engine import MODALITIES, ClusteringEngine, default_configs
 
 
 def make_data(n: int, rng: np.random.Generator):
@@ -62,6 +71,31 @@ def time_situations(engine: ClusteringEngine, shapes, colors, actions, start: in
     return out
 
 
+def ari_over_time(n: int, every: int, sized: bool, seed: int) -> None:
+    """ARI per modality every ``every`` situations of separated percepts, fed one at a time."""
+    data = separated(n, seed)
+    engine = ClusteringEngine()
+    times: list[float] = []
+    print(f"{'situations':>10} " + " ".join(f"{m + ' ARI':>10} {'k':>3}" for m in MODALITIES)
+          + f" {'model':>6} {'ms med':>7} {'ms max':>8}")
+    for i in range(n):
+        t0 = time.perf_counter()
+        engine.add_situation(f"s{i}", data.objects(i, sized), data.actions[i])
+        times.append(time.perf_counter() - t0)
+        if (i + 1) % every == 0:
+            cells = []
+            for j, m in enumerate(MODALITIES):
+                labels = engine.labels(m)
+                noise = labels < 0
+                labels[noise] = -1 - np.arange(noise.sum())  # noise never counts as agreement
+                cells.append(f"{adjusted_rand_score(data.truth[:i + 1, j], labels):>10.3f} "
+                             f"{len(set(engine.labels(m).tolist()) - {-1}):>3}")
+            block = np.array(times[-every:]) * 1e3
+            model = engine.modalities["action"]._model.dbscan.n
+            print(f"{i + 1:>10} " + " ".join(cells) + f" {model:>6} {np.median(block):>7.1f} {block.max():>8.1f}",
+                  flush=True)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
@@ -69,7 +103,14 @@ def main(argv=None) -> int:
     parser.add_argument("--full-situations", type=int, default=None,
                         help="timed situations per size for the full strategy (default: 30 up to 10k, 3 above)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--ari", type=int, default=None, metavar="N",
+                        help="instead: ARI per modality while N situations of separated percepts arrive")
+    parser.add_argument("--ari-every", type=int, default=500, metavar="K")
+    parser.add_argument("--sized", action="store_true", help="--ari: objects carry their size (shape = VFH + size)")
     args = parser.parse_args(argv)
+    if args.ari:
+        ari_over_time(args.ari, args.ari_every, args.sized, args.seed)
+        return 0
     rng = np.random.default_rng(args.seed)
     print(f"{'stored':>8} {'full ms':>10} {'incr. ms':>10} {'ratio':>7} {'incr. p90':>10} "
           f"{'refit s':>8} {'refit/situation ms':>19}")

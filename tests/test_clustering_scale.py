@@ -14,18 +14,11 @@ from sklearn.metrics import adjusted_rand_score
 
 from services.clustering.engine import MODALITIES, ClusteringEngine, default_configs
 from services.clustering.refit import model_sample
+from experiments.synthetic import separated
 
 def separated_situations(n, seed=0, classes=5):
-    """Five shapes, colours and actions, well separated (histograms and 30-vectors)."""
-    rng = np.random.default_rng(seed)
-    shape_base = rng.dirichlet(np.full(308, 0.2), size=classes)
-    color_base = rng.dirichlet(np.full(28, 0.2), size=classes)
-    action_base = rng.normal(0, 1, (classes, 30))
-    truth = rng.integers(0, classes, (n, 3))
-    shapes = np.stack([rng.dirichlet(shape_base[c] * 2000 + 1e-3) for c in truth[:, 0]]).astype(np.float32)
-    colors = np.stack([rng.dirichlet(color_base[c] * 2000 + 1e-3) for c in truth[:, 1]]).astype(np.float32)
-    actions = (action_base[truth[:, 2]] + rng.normal(0, 0.05, (n, 30))).astype(np.float32)
-    return shapes, colors, actions, truth
+    d = separated(n, seed, classes)
+    return d.shapes, d.colors, d.actions, d.truth
 
 
 def ari(engine, truth, modality):
