@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from common.namespaces import check_arguments as check_namespaces
 from common.runtime import run_service, service_parser
 
 
@@ -20,7 +21,9 @@ def main(argv: list[str] | None = None) -> int:
     from services.clustering.node import add_arguments
 
     add_arguments(parser)
-    return run_service("clustering", parser.parse_args(argv), start)
+    args = parser.parse_args(argv)
+    check_namespaces(parser, args)
+    return run_service("clustering", args, start)
 
 
 if __name__ == "__main__":

@@ -11,6 +11,10 @@ already received, or of a situation already clustered, is logged at debug
 level and changes nothing. A half that arrives after its situation went on
 alone (its wait expired) is dropped with a warning: the situation was
 published and the contract makes a situation's messages idempotent.
+
+With ``--namespaces`` (:mod:`common.namespaces`) one node serves several robots: their percepts
+are pooled in one engine under namespace-qualified situation names, so that every robot's
+percept IDs mean the same, and each result goes to the namespaces it concerns.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import zenoh
 
 from common.delivery import declare_publisher, declare_subscriber
 from common.keys import Keys
+from common import namespaces as fleet
 from common.messages import ActionFeatures, ObjectFeatures, PerceptClusters, decode, encode
 from common.wire import ContractError
 
@@ -50,11 +55,15 @@ class ClusteringNode:
         Join timeout, seconds.
     configs : dict, optional
         Per-modality settings (:func:`~services.clustering.engine.default_configs`).
+    namespaces : common.namespaces.Namespaces, optional
+        Serve these robots' namespaces, pooled (``keys`` is then unused); None: ``keys`` alone.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, log: logging.Logger, state_dir=None,
-                 wait: float = 5.0, configs=None, repeat_percepts: bool = False):
+                 wait: float = 5.0, configs=None, repeat_percepts: bool = False,
+                 namespaces: fleet.Namespaces | None = None):
         self.log = log
+        self.namespaces = namespaces
         self.repeat_percepts = repeat_percepts
         self.engine = ClusteringEngine(configs)
         self.state = ClusteringState(state_dir) if state_dir else None
@@ -64,7 +73,10 @@ class ClusteringNode:
                 log.info("restored %d situations (revision %d) from %s", n, self.engine.revision, state_dir)
         self.join = JoinBuffer(wait)
         self._queue: queue.Queue = queue.Queue()
-        self._pub = declare_publisher(session, keys.clusters)
+        if namespaces is None:
+            self._pub = declare_publisher(session, keys.clusters)
+        else:
+            self._pubs = fleet.PerNamespace(lambda ns: declare_publisher(session, Keys(ns).clusters))
         if self.state is not None and self.state.unpublished:
             # Logged, then killed before the result went out: the replay computed it again.
             for result in self.state.unpublished:
@@ -74,19 +86,23 @@ class ClusteringNode:
             self.state.save(self.engine)
         self._worker = threading.Thread(target=self._run, name="clustering-worker", daemon=True)
         self._worker.start()
-        self._subs = [
-            declare_subscriber(session, keys.object_features, lambda s: self._enqueue("objects", s)),
-            declare_subscriber(session, keys.action_features, lambda s: self._enqueue("action", s)),
-        ]
+        inputs = {"objects": "features/object", "action": "features/action"}
+        self._subs = [declare_subscriber(session, key, lambda s, kind=kind: self._enqueue(kind, s))
+                      for kind, suffix in inputs.items()
+                      for key in (namespaces.keys(suffix) if namespaces else [keys.key(suffix)])]
+        self._suffix = inputs
+        self._tokens = namespaces.declare_tokens(session, "clustering") if namespaces else []
 
     # -- Zenoh side --------------------------------------------------------------------------
     def _enqueue(self, kind: str, sample: zenoh.Sample) -> None:
         try:
             payload = sample.payload.to_bytes()
-        except Exception as exc:  # a payload we cannot even read
+            ns = None if self.namespaces is None else self.namespaces.namespace_of(sample.key_expr,
+                                                                                  self._suffix[kind])
+        except Exception as exc:  # a payload we cannot even read, or a key of no namespace served
             self.log.error("unreadable %s payload on %s: %s", kind, sample.key_expr, exc)
             return
-        self._queue.put((kind, payload))
+        self._queue.put((kind, payload, ns))
 
     # -- worker ------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -107,7 +123,7 @@ class ClusteringNode:
             except Exception:  # never let one situation kill the worker
                 self.log.exception("clustering failed")
 
-    def _receive(self, kind: str, payload: bytes) -> None:
+    def _receive(self, kind: str, payload: bytes, namespace: str | None = None) -> None:
         now = time.monotonic()
         try:
             if kind == "objects":
@@ -117,7 +133,7 @@ class ClusteringNode:
         except (ContractError, ValueError) as exc:
             self.log.error("skipping bad %s message: %s", kind, exc)
             return
-        sit = msg.situation
+        sit = msg.situation if namespace is None else fleet.qualify(namespace, msg.situation)
         if sit in self.engine:
             self.log.debug("situation %s already clustered; %s message ignored", sit, kind)
             if self.repeat_percepts:
@@ -126,8 +142,7 @@ class ClusteringNode:
                 # and with every other situation's, since it may have missed relabels as well.
                 others = {r.name: self.engine.percepts_of(i) for i, r in enumerate(self.engine.situations)
                           if r.name != sit}
-                self._pub.put(encode(PerceptClusters(situation=sit, revision=self.engine.revision,
-                                                     percepts=self.engine.percepts(sit), relabeled=others)))
+                self._put(sit, self.engine.revision, self.engine.percepts(sit), others)
             return
         try:
             if kind == "objects":
@@ -167,15 +182,24 @@ class ClusteringNode:
                       result.percepts, result.revision, len(result.relabeled), (time.perf_counter() - t0) * 1e3)
 
     def _publish(self, result) -> None:
-        self._pub.put(encode(PerceptClusters(situation=result.situation, revision=result.revision,
-                                             percepts=result.percepts, relabeled=result.relabeled)))
+        self._put(result.situation, result.revision, result.percepts, result.relabeled)
+
+    def _put(self, situation: str, revision: int, percepts: list[str], relabeled: dict) -> None:
+        if self.namespaces is None:
+            self._pub.put(encode(PerceptClusters(situation=situation, revision=revision, percepts=percepts,
+                                                 relabeled=relabeled)))
+            return
+        for ns, sit, own, others in fleet.route_relabels(situation, percepts, relabeled):
+            self._pubs[ns].put(encode(PerceptClusters(situation=sit, revision=revision, percepts=own,
+                                                      relabeled=others)))
 
     def close(self) -> None:
-        for s in self._subs:
+        for s in self._subs + self._tokens:
             s.undeclare()
         self._queue.put(_STOP)
         self._worker.join(timeout=10)
-        self._pub.undeclare()
+        for pub in [self._pub] if self.namespaces is None else self._pubs.values():
+            pub.undeclare()
         if self.state is not None:
             # An idle engine is snapshotted, so the next start replays nothing; a worker still busy
             # (a long refit) is not: the log and the last snapshot restore it exactly anyway.
@@ -197,6 +221,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shape-vfh-weight", type=float, default=None, metavar="W",
                         help="weight of the VFH against the table-frame size in the shape modality "
                              f"(default {ModalityConfig.vfh_weight})")
+    fleet.add_argument(parser)
 
 
 def start(session: zenoh.Session, keys: Keys, args: argparse.Namespace, log: logging.Logger) -> ClusteringNode:
@@ -213,4 +238,5 @@ def start(session: zenoh.Session, keys: Keys, args: argparse.Namespace, log: log
             overrides[m] = per
     return ClusteringNode(session, keys, log, state_dir=args.state_dir, wait=args.wait,
                           configs=default_configs(**overrides),
-                          repeat_percepts=getattr(args, "repeat_percepts", False))
+                          repeat_percepts=getattr(args, "repeat_percepts", False),
+                          namespaces=fleet.from_args(args))

@@ -52,7 +52,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from services.grounding.phrases import PhraseLearner
+from services.grounding.phrases import PhraseLearner, collapse
 from services.grounding.selection import exclusive_rounds, first_positions, sort_pairs
 
 MODES = ("refined", "paper")
@@ -98,6 +98,91 @@ class _NameOrder:
 
     def ranks(self) -> np.ndarray:
         return self._rank[:self._n].copy()
+
+
+class LexiconView:
+    """A read-only snapshot of a learner (:meth:`CrossSituationalLearner.view`).
+
+    Holds the mappings and copies of what tokenizing and grounding an instruction read, so that a
+    query thread can answer from it while the learner goes on learning (no lock shared).
+    Arrays are per unit (``[n_units]``); ``confidence`` is the unit's confidence in the percept
+    ``w2p`` grounds it in (0 where none).
+    """
+
+    def __init__(self, *, mappings: dict, unit_index: dict[str, int], multiword: dict[str, tuple],
+                 phrases: dict[int, tuple[int, ...]], names: list[str], index: dict[str, int],
+                 auxiliary: np.ndarray, w2p: np.ndarray, confidence: np.ndarray, percepts: tuple[str, ...]):
+        self.mappings = mappings
+        self._unit_index, self._multiword, self._phrases = unit_index, multiword, phrases
+        self._names, self._index = names, index
+        self._auxiliary, self._w2p, self._confidence, self._percepts = auxiliary, w2p, confidence, percepts
+
+    def tokenize(self, text: str) -> list[str]:
+        """Lower-case whitespace split, then every learned phrase substituted as one unit.
+
+        Multiword units a front end gave as tokens ("lift up") are recognised in the text too
+        (longest first), as are the permanent phrases learned from raw text.
+        """
+        return self._to_tokens(self._join_multiword(text.lower().split()))
+
+    def _join_multiword(self, words: list[str]) -> list[str]:
+        if not self._multiword:
+            return words
+        out: list[str] = []
+        i = 0
+        while i < len(words):
+            for cand in self._multiword.get(words[i], ()):
+                if tuple(words[i:i + len(cand)]) == cand:
+                    out.append(" ".join(cand))
+                    i += len(cand)
+                    break
+            else:
+                out.append(words[i])
+                i += 1
+        return out
+
+    def _to_tokens(self, raw: Sequence[str]) -> list[str]:
+        names = self._names
+        known = [self._unit_index.get(w, -1) for w in raw]
+        if all(k >= 0 for k in known):
+            return [names[u] for u in collapse(known, self._phrases)]
+        # unknown words cannot be phrase members: collapse the known stretches only
+        out: list[str] = []
+        stretch: list[int] = []
+        for w, k in zip(raw, known):
+            if k >= 0:
+                stretch.append(k)
+                continue
+            out.extend(names[u] for u in collapse(stretch, self._phrases))
+            stretch = []
+            out.append(w)
+        out.extend(names[u] for u in collapse(stretch, self._phrases))
+        return out
+
+    def interpret(self, text: str | None = None, tokens: Sequence[str] | None = None) -> dict:
+        """Ground every unit of an instruction.
+
+        Returns
+        -------
+        interpretation : dict
+            ``{"tokens": [...], "grounded": [{"token", "percept", "auxiliary", "confidence"}]}``;
+            ``percept`` is None for auxiliary and unknown units.
+        """
+        units = ([str(t).lower() for t in tokens] if tokens is not None
+                 else self.tokenize(text or ""))
+        grounded = []
+        for t in units:
+            u = self._index.get(t)
+            entry = {"token": t, "percept": None, "auxiliary": False, "confidence": 0.0}
+            if u is not None:
+                if self._auxiliary[u]:
+                    entry["auxiliary"] = True
+                    entry["confidence"] = 1.0
+                elif self._w2p[u] >= 0:
+                    entry["percept"] = self._percepts[int(self._w2p[u])]
+                    entry["confidence"] = float(self._confidence[u])
+            grounded.append(entry)
+        return {"tokens": units, "grounded": grounded}
 
 
 class CrossSituationalLearner:
@@ -181,6 +266,8 @@ class CrossSituationalLearner:
         self._cand_s = np.zeros((16, k))
         self._dirty: set[int] = set()
         self._rank_cache: tuple | None = None
+        # (the grounding it was made from, the LexiconView): valid while that grounding is
+        self._view: tuple[dict, LexiconView] | None = None
         self._names_w = _NameOrder()
         self._names_p = _NameOrder()
 
@@ -248,45 +335,9 @@ class CrossSituationalLearner:
         return text.lower().split()
 
     def tokenize(self, text: str) -> list[str]:
-        """Lower-case whitespace split, then every learned phrase substituted as one unit.
-
-        Multiword units a front end gave as tokens ("lift up") are recognised in the text too
-        (longest first), as are the permanent phrases learned from raw text.
-        """
-        return self._to_tokens(self._join_multiword(text.lower().split()))
-
-    def _join_multiword(self, words: list[str]) -> list[str]:
-        if not self._multiword:
-            return words
-        out: list[str] = []
-        i = 0
-        while i < len(words):
-            for cand in self._multiword.get(words[i], ()):
-                if tuple(words[i:i + len(cand)]) == cand:
-                    out.append(" ".join(cand))
-                    i += len(cand)
-                    break
-            else:
-                out.append(words[i])
-                i += 1
-        return out
-
-    def _to_tokens(self, raw: Sequence[str]) -> list[str]:
-        known = [self._unit_index.get(w, -1) for w in raw]
-        if all(k >= 0 for k in known):
-            return [self._unit_name(u) for u in self._phrases.collapse(known)]
-        # unknown words cannot be phrase members: collapse the known stretches only
-        out: list[str] = []
-        stretch: list[int] = []
-        for w, k in zip(raw, known):
-            if k >= 0:
-                stretch.append(k)
-                continue
-            out.extend(self._unit_name(u) for u in self._phrases.collapse(stretch))
-            stretch = []
-            out.append(w)
-        out.extend(self._unit_name(u) for u in self._phrases.collapse(stretch))
-        return out
+        """Lower-case whitespace split, then every learned phrase substituted as one unit
+        (:meth:`LexiconView.tokenize`)."""
+        return self.view().tokenize(text)
 
     def _unit_name(self, u: int) -> str:
         phrases, _ = self._phrases.chains()
@@ -587,10 +638,6 @@ class CrossSituationalLearner:
             names[head] = " ".join(self._units[m] for m in chain)
         return names
 
-    def _confidence(self, u: int, p: int) -> float:
-        table = self._ev if self._refined else self._wp
-        return float(table[u, p] / max(self._wo[u], 1))
-
     def mappings(self) -> dict:
         """The current mappings.
 
@@ -641,33 +688,33 @@ class CrossSituationalLearner:
                 "situations": self._n_situations}
 
     def interpret(self, text: str | None = None, tokens: Sequence[str] | None = None) -> dict:
-        """Ground every unit of an instruction.
+        """Ground every unit of an instruction (:meth:`LexiconView.interpret`)."""
+        return self.view().interpret(text=text, tokens=tokens)
 
-        Returns
-        -------
-        interpretation : dict
-            ``{"tokens": [...], "grounded": [{"token", "percept", "auxiliary", "confidence"}]}``;
-            ``percept`` is None for auxiliary and unknown units.
+    def view(self) -> LexiconView:
+        """An immutable snapshot of the current mappings and of what interpreting needs.
+
+        Made once per change of the learner (O(words)); the learner may go on learning while
+        another thread reads the view.
         """
-        units = ([str(t).lower() for t in tokens] if tokens is not None
-                 else self.tokenize(text or ""))
         g = self._ground()
+        if self._view is not None and self._view[0] is g:
+            return self._view[1]
         names = self._display_names(g)
-        index = {names[u]: u for u in np.flatnonzero(g["visible"]).tolist()}
-        grounded = []
-        for t in units:
-            u = index.get(t)
-            entry = {"token": t, "percept": None, "auxiliary": False, "confidence": 0.0}
-            if u is not None:
-                if g["aux"][u] or g["nonref"][u]:
-                    entry["auxiliary"] = True
-                    entry["confidence"] = 1.0
-                elif g["w2p"][u] >= 0:
-                    p = int(g["w2p"][u])
-                    entry["percept"] = self._percepts[p]
-                    entry["confidence"] = self._confidence(u, p)
-            grounded.append(entry)
-        return {"tokens": units, "grounded": grounded}
+        visible = np.flatnonzero(g["visible"]).tolist()
+        w2p = g["w2p"].copy()
+        us = np.flatnonzero(w2p >= 0)
+        confidence = np.zeros(len(w2p))
+        table = self._ev if self._refined else self._wp
+        confidence[us] = table[us, w2p[us]] / np.maximum(self._wo[us], 1)
+        view = LexiconView(
+            mappings=self.mappings(), unit_index=dict(self._unit_index),
+            multiword={k: tuple(v) for k, v in self._multiword.items()}, phrases=g["phrases"], names=names,
+            # a later unit of the same display name wins, as in the mappings' word map
+            index=dict(zip([names[u] for u in visible], visible)), auxiliary=g["aux"] | g["nonref"],
+            w2p=w2p, confidence=confidence, percepts=tuple(self._percepts))
+        self._view = (g, view)
+        return view
 
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict:

@@ -106,20 +106,7 @@ class PhraseLearner:
 
     def collapse(self, units: Sequence[int]) -> list[int]:
         """Replace every complete phrase occurrence in ``units`` by its head unit."""
-        phrases, _ = self.chains()
-        out: list[int] = []
-        i = 0
-        n = len(units)
-        while i < n:
-            u = units[i]
-            chain = phrases.get(u)
-            if chain is not None and tuple(units[i:i + len(chain)]) == chain:
-                out.append(u)
-                i += len(chain)
-            else:
-                out.append(u)
-                i += 1
-        return out
+        return collapse(units, self.chains()[0])
 
     def get_state(self) -> dict:
         return {"min_count": self.min_count,
@@ -137,3 +124,17 @@ class PhraseLearner:
         for a in list(self.next):
             self._check(a)
         return self
+
+
+def collapse(units: Sequence[int], phrases: dict[int, tuple[int, ...]]) -> list[int]:
+    """Replace every complete occurrence of a phrase (head -> its units, :meth:`PhraseLearner.chains`)
+    in ``units`` by its head unit."""
+    out: list[int] = []
+    i = 0
+    n = len(units)
+    while i < n:
+        u = units[i]
+        chain = phrases.get(u)
+        out.append(u)
+        i += len(chain) if chain is not None and tuple(units[i:i + len(chain)]) == chain else 1
+    return out
