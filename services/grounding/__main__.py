@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+from common import namespaces as fleet
 from common.runtime import run_service, service_parser
 
 
@@ -14,7 +15,7 @@ def start(session, keys, args, log):
 
     store = GroundingStore(args.state_dir, snapshot_every=args.snapshot_every, fsync=not args.no_fsync)
     return GroundingNode(session, keys, store, log, mode=args.learner_mode, max_pending=args.max_pending,
-                         pending_timeout=args.pending_timeout)
+                         pending_timeout=args.pending_timeout, namespaces=fleet.from_args(args))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -27,7 +28,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="seconds a half-joined situation waits before it is dropped (default 300)")
     parser.add_argument("--snapshot-every", type=int, default=200, help="log records between snapshots (default 200)")
     parser.add_argument("--no-fsync", action="store_true", help="do not fsync each record (survives crashes, not power cuts)")
-    return run_service("grounding", parser.parse_args(argv), start)
+    fleet.add_argument(parser)
+    args = parser.parse_args(argv)
+    fleet.check_arguments(parser, args)
+    return run_service("grounding", args, start)
 
 
 if __name__ == "__main__":

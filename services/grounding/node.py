@@ -1,8 +1,14 @@
 """The grounding service: joins utterances with percept clusters, learns, persists, answers queries.
 
 Zenoh callbacks only decode and enqueue; one worker thread owns the learner, so updates are applied
-in arrival order and a slow disk never stalls Zenoh's receive threads. Queries read the mappings
-cached after the last update, except ``interpret``, which takes the learner's lock for a moment.
+in arrival order and a slow disk never stalls Zenoh's receive threads. Queries answer from the
+learner's immutable view made after the last change (:mod:`services.grounding.answers`), never
+from the learner itself, so they take no lock and an answer already encoded is sent again as is.
+
+With ``--namespaces`` one node serves several robots (:mod:`common.namespaces`): situations are
+named ``<namespace>:<situation>`` inside, the pooled lexicon answers at the bare keys
+(``grounding/mappings``, ``grounding/interpret``, ``grounding/updates``) and each robot's own at
+its namespace's keys (:mod:`services.grounding.pooled`).
 """
 
 from __future__ import annotations
@@ -12,16 +18,19 @@ import queue
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from urllib.parse import unquote
 
 import zenoh
 
+from common import namespaces as fleet
 from common.delivery import declare_subscriber
 from common.keys import Keys
-from common.messages import Mappings, PerceptClusters, Utterance, decode, encode
+from common.messages import PerceptClusters, Utterance, decode
 from common.wire import JSON, MSGPACK, ContractError, dumps_json, packb, unpackb
+from services.grounding.answers import Answers
 from services.grounding.engine import CrossSituationalLearner
+from services.grounding.pooled import PooledLearner
 from services.grounding.store import GroundingStore
 
 _STOP = object()
@@ -84,46 +93,71 @@ class GroundingNode:
         Situations waiting for their other half; the oldest is dropped, with a warning, beyond it.
     pending_timeout : float
         Seconds a half-joined situation waits before it is dropped with a warning.
+    namespaces : common.namespaces.Namespaces, optional
+        Serve these robots' namespaces with a :class:`PooledLearner` (``keys`` is then unused).
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, store: GroundingStore, log: logging.Logger,
-                 mode: str = "refined", max_pending: int = 1000, pending_timeout: float = 300.0):
+                 mode: str = "refined", max_pending: int = 1000, pending_timeout: float = 300.0,
+                 namespaces: fleet.Namespaces | None = None):
         self.session, self.keys, self.store, self.log = session, keys, store, log
+        self.namespaces = namespaces
         self.max_pending, self.pending_timeout = max_pending, pending_timeout
         # situation -> revision of the clustering run its applied percepts came from. Older
         # messages (a publisher cache replaying history after a restart) are then ignored, so the
         # subscriptions can take history and a restart misses no relabel.
         self.revisions: dict[str, int] = {}
 
-        def from_snapshot(snap: dict | None) -> CrossSituationalLearner:
+        learner_class = CrossSituationalLearner if namespaces is None else PooledLearner
+
+        def from_snapshot(snap: dict | None) -> CrossSituationalLearner | PooledLearner:
             if not snap:
-                return CrossSituationalLearner(mode=mode)
+                return learner_class(mode=mode)
             self.revisions = {str(k): int(v) for k, v in snap["revisions"].items()}
-            return CrossSituationalLearner.from_state(snap["learner"])
+            return learner_class.from_state(snap["learner"])
 
         self.learner = store.recover(from_snapshot, lambda learner, rec: apply_record(learner, rec, self.revisions))
         self.lock = threading.Lock()
         self.pending: OrderedDict[str, _Pending] = OrderedDict()
-        self.mappings = self.learner.mappings()
+        # lexicon -> its current Answers: None the pooled (or only) learner, a namespace its own
+        self.answers: dict[str | None, Answers] = {}
+        self._empty = Answers(CrossSituationalLearner(mode=mode).view())  # a robot with nothing learned yet
+        self._refresh_answers()
         self.inbox: queue.Queue = queue.Queue(maxsize=100_000)
         self.worker = threading.Thread(target=self._work, name="grounding-worker", daemon=True)
         self.worker.start()
         self.updates = session.declare_publisher(keys.updates, encoding=zenoh.Encoding(MSGPACK))
         self.entities = [
-            declare_subscriber(session, keys.utterance, self._on_sample(Utterance)),
-            declare_subscriber(session, keys.clusters, self._on_sample(PerceptClusters)),
+            *(declare_subscriber(session, key, self._on_sample(Utterance)) for key in self._keys("robot/utterance")),
+            *(declare_subscriber(session, key, self._on_sample(PerceptClusters))
+              for key in self._keys("percepts/clusters")),
             session.declare_queryable(keys.mappings, self._on_mappings),
             session.declare_queryable(keys.interpret, self._on_interpret),
         ]
+        if namespaces is not None:
+            self.own_updates = fleet.PerNamespace(lambda ns: session.declare_publisher(
+                Keys(ns).updates, encoding=zenoh.Encoding(MSGPACK)))
+            self.entities += [session.declare_queryable(key, self._on_mappings)
+                              for key in namespaces.keys("grounding/mappings")]
+            self.entities += [session.declare_queryable(key, self._on_interpret)
+                              for key in namespaces.keys("grounding/interpret")]
+            self.entities += namespaces.declare_tokens(session, "grounding")
         log.info("learner holds %d situations (mode %s)", self.learner.n_situations, mode)
 
     # -- inbound ---------------------------------------------------------------------------------
 
+    def _keys(self, suffix: str) -> list[str]:
+        return [self.keys.key(suffix)] if self.namespaces is None else self.namespaces.keys(suffix)
+
     def _on_sample(self, cls):
+        suffix = "robot/utterance" if cls is Utterance else "percepts/clusters"
+
         def handler(sample: zenoh.Sample) -> None:
             try:
                 msg = decode(cls, sample.payload.to_bytes())
-            except ContractError as exc:
+                if self.namespaces is not None:
+                    msg = _qualified(msg, self.namespaces.namespace_of(sample.key_expr, suffix))
+            except (ContractError, ValueError) as exc:
                 self.log.error("dropped %s on %s: %s", cls.__name__, sample.key_expr, exc)
                 return
             try:
@@ -187,7 +221,7 @@ class GroundingNode:
                 slot.clusters = c
             self._try_join(c.situation, slot)
         if c.relabeled:
-            self._publish()
+            self._publish(c.situation)
 
     def _try_join(self, situation: str, slot: _Pending) -> None:
         if slot.utterance is None or slot.clusters is None:
@@ -202,7 +236,7 @@ class GroundingNode:
                            "percepts": list(c.percepts), "revision": c.revision})
         self.revisions[situation] = c.revision
         self._after_change()
-        self._publish()
+        self._publish(situation)
         self.log.info("learned %s (%d situations)", situation, self.learner.n_situations)
 
     def _relabel(self, situation: str, percepts: list[str], revision: int) -> None:
@@ -217,12 +251,31 @@ class GroundingNode:
 
     def _after_change(self) -> None:
         with self.lock:
-            self.mappings = self.learner.mappings()
+            self._refresh_answers()
             if self.store.snapshot_due():
                 self.store.write_snapshot(self._snapshot())
 
-    def _publish(self) -> None:
-        self.updates.put(packb(Mappings.from_wire(self.mappings).to_wire()))
+    def _refresh_answers(self) -> None:
+        """New answers for the lexicons that changed (each a single reference swap for the readers)."""
+        if self.namespaces is None:
+            self.answers[None] = Answers(self.learner.view())
+            return
+        self.answers[None] = Answers(self.learner.pooled.view())
+        for ns in self.learner.take_changed():
+            self.answers[ns] = Answers(self.learner.own[ns].view())
+
+    def _publish(self, situation: str) -> None:
+        """``grounding/updates`` after ``situation`` changed the learner: in a fleet, the pooled
+        lexicon on the bare key and the robot's own on its namespace's."""
+        self.updates.put(self._full_mappings(self.answers[None]))
+        if self.namespaces is not None:
+            ns = fleet.split(situation)[0]
+            self.own_updates[ns].put(self._full_mappings(self.answers[ns]))
+
+    @staticmethod
+    def _full_mappings(answers: Answers) -> bytes:
+        # the very bytes a grounding/mappings query without parameters is answered with
+        return answers.get(("mappings", ()), lambda: packb(answers.mappings))
 
     def _expire(self) -> None:
         now = time.monotonic()
@@ -237,12 +290,23 @@ class GroundingNode:
     # -- queries ---------------------------------------------------------------------------------
 
     @staticmethod
-    def _reply(query: zenoh.Query, params: dict[str, str], body: dict) -> None:
-        fmt = params.get("format", "msgpack")
-        if fmt == "json":
-            query.reply(query.key_expr, dumps_json(body), encoding=zenoh.Encoding(JSON))
+    def _reply(query: zenoh.Query, params: dict[str, str], answers: Answers, selector: tuple, body) -> None:
+        """Reply the answer to ``selector`` (``body()`` encoded the first time it is asked)."""
+        if params.get("format", "msgpack") == "json":
+            payload = answers.get(selector + ("json",), lambda: dumps_json(body()))
+            query.reply(query.key_expr, payload, encoding=zenoh.Encoding(JSON))
         else:
-            query.reply(query.key_expr, packb(body), encoding=zenoh.Encoding(MSGPACK))
+            query.reply(query.key_expr, answers.get(selector, lambda: packb(body())), encoding=zenoh.Encoding(MSGPACK))
+
+    def _answers_of(self, query: zenoh.Query, suffix: str) -> Answers:
+        """The lexicon a query's key asks: in a fleet, a robot's own under its namespace."""
+        if self.namespaces is None or str(query.key_expr) == suffix:
+            return self.answers[None]
+        try:
+            ns = self.namespaces.namespace_of(query.key_expr, suffix)
+        except ValueError as exc:
+            raise QueryError(str(exc)) from None
+        return self.answers.get(ns, self._empty)
 
     @staticmethod
     def _reply_err(query: zenoh.Query, params: dict[str, str], what: str) -> None:
@@ -262,7 +326,9 @@ class GroundingNode:
         params: dict[str, str] = {}
         try:
             params = self._params(query)
-            self._reply(query, params, narrow_mappings(self.mappings, params))
+            answers = self._answers_of(query, "grounding/mappings")
+            selector = ("mappings", tuple(sorted((k, v) for k, v in params.items() if k != "format")))
+            self._reply(query, params, answers, selector, lambda: narrow_mappings(answers.mappings, params))
         except QueryError as exc:
             self.log.warning("bad mappings query %s: %s", query.selector, exc)
             self._reply_err(query, params, str(exc))
@@ -286,9 +352,8 @@ class GroundingNode:
                     text = raw.decode("utf-8", errors="strict")
             if not isinstance(text, str) or not text.strip():
                 raise QueryError("give the instruction as text=<instruction> (or as the query payload)")
-            with self.lock:
-                body = self.learner.interpret(text=text)
-            self._reply(query, params, body)
+            answers = self._answers_of(query, "grounding/interpret")
+            self._reply(query, params, answers, ("interpret", text), lambda: answers.view.interpret(text=text))
         except (QueryError, UnicodeDecodeError) as exc:
             self.log.warning("bad interpret query %s: %s", query.selector, exc)
             self._reply_err(query, params, str(exc))
@@ -308,3 +373,11 @@ class GroundingNode:
 
     def _snapshot(self) -> dict:
         return {"learner": self.learner.get_state(), "revisions": dict(self.revisions)}
+
+
+def _qualified(msg, namespace: str):
+    """A robot's message with its situation names qualified by its namespace."""
+    if isinstance(msg, PerceptClusters):
+        return replace(msg, situation=fleet.qualify(namespace, msg.situation),
+                       relabeled={fleet.qualify(namespace, k): v for k, v in msg.relabeled.items()})
+    return replace(msg, situation=fleet.qualify(namespace, msg.situation))
