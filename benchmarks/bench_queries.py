@@ -1,0 +1,154 @@
+"""``grounding/mappings`` and ``grounding/interpret`` through the service at 5,000 words, against
+the code path of a baseline commit, side by side in the same run.
+
+A learner of ``--words`` words is trained in-process (synthetic: ``words / 5`` percepts in three
+modalities, five synonyms each, three percepts and their words plus "the" and "please" per
+situation) and saved as a grounding snapshot. Two grounding services start on copies of it behind
+one in-process router on loopback: this checkout's (namespace ``current``) and the baseline
+commit's (``git archive``, namespace ``baseline``). Queries alternate between the two, from one
+client session, round trip timed (``session.get`` until the reply):
+
+* ``mappings``: the whole lexicon, msgpack, the same selector again and again;
+* ``mappings json``: the same with ``format=json``;
+* ``mappings word=``: a different word each time (never the same selector twice);
+* ``interpret``: the same instruction again and again;
+* ``interpret distinct``: a different instruction each time.
+
+    python benchmarks/bench_queries.py [--words 5000] [--queries 200] [--baseline cf46f0d]
+
+Prints the median and p90 ms of each, and the ratio baseline / current.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from common.zenoh_config import build_config
+from services.grounding.engine import CrossSituationalLearner
+from services.grounding.store import GroundingStore
+
+REPO = Path(__file__).resolve().parents[1]
+BASELINE = "cf46f0d"  # the last commit before queries were answered from views
+
+
+def train(n_words: int, seed: int = 0, hearings: int = 4) -> CrossSituationalLearner:
+    """A learner of about ``n_words`` grounded words (see the module docstring)."""
+    rng = np.random.default_rng(seed)
+    n_percepts = n_words // 5
+    percepts = [f"{('shape', 'color', 'action')[i % 3]}:{i // 3}" for i in range(n_percepts)]
+    words = [[f"w{p}x{k}" for k in range(5)] for p in range(n_percepts)]
+    learner = CrossSituationalLearner()
+    n_situations = hearings * n_words // 3
+    for s in range(n_situations):
+        chosen = rng.choice(n_percepts, 3, replace=False)
+        said = [words[p][int(rng.integers(5))] for p in chosen]
+        aux = ["please"] if s % 2 else []
+        learner.partial_fit(f"s{s}", [percepts[p] for p in chosen], tokens=aux + ["the"] + said)
+    return learner
+
+
+def snapshot(learner: CrossSituationalLearner, state_dir: Path) -> None:
+    store = GroundingStore(state_dir, fsync=False)
+    store.recover(lambda snap: None, lambda *_: None)
+    store.write_snapshot({"learner": learner.get_state(), "revisions": {}})
+    store.close()
+
+
+def start(code: Path, state_dir: Path, endpoint: str, namespace: str, log: Path) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(code), PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "services.grounding", "--connect", endpoint, "--namespace",
+                             namespace, "--state-dir", str(state_dir), "--no-fsync"], cwd=code, env=env,
+                            stdout=open(log, "wb"), stderr=subprocess.STDOUT)
+
+
+def wait_ready(session: zenoh.Session, namespace: str, proc: subprocess.Popen, log: Path, timeout=300.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"{namespace} exited:\n{log.read_text()}")
+        if any(True for _ in session.liveliness().get(f"{namespace}/services/grounding", timeout=1.0)):
+            return
+        time.sleep(0.2)
+    raise RuntimeError(f"{namespace} not ready:\n{log.read_text()}")
+
+
+def timed_get(session: zenoh.Session, selector: str) -> float:
+    t0 = time.perf_counter()
+    replies = list(session.get(selector, timeout=10.0))
+    dt = time.perf_counter() - t0
+    if len(replies) != 1 or replies[0].ok is None:
+        raise RuntimeError(f"{selector}: no answer")
+    return dt
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--words", type=int, default=5000)
+    parser.add_argument("--queries", type=int, default=200, help="queries per kind and service")
+    parser.add_argument("--baseline", default=BASELINE, help=f"commit of the baseline code path (default {BASELINE})")
+    parser.add_argument("--port", type=int, default=17660)
+    args = parser.parse_args(argv)
+
+    t0 = time.perf_counter()
+    learner = train(args.words)
+    m = learner.mappings()
+    print(f"trained: {learner.n_situations} situations, {len(m['words'])} words grounded "
+          f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    words = list(m["words"])
+    rng = np.random.default_rng(1)
+    with tempfile.TemporaryDirectory(prefix="bench-queries-") as tmp:
+        tmp = Path(tmp)
+        base_code = tmp / "baseline-code"
+        base_code.mkdir()
+        archive = subprocess.run(["git", "archive", args.baseline], cwd=REPO, check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(base_code)], input=archive, check=True)
+        snapshot(learner, tmp / "state-current")
+        shutil.copytree(tmp / "state-current", tmp / "state-baseline")
+        endpoint = f"tcp/127.0.0.1:{args.port}"
+        with zenoh.open(build_config("router", listen=[endpoint])), \
+                zenoh.open(build_config("client", connect=[endpoint])) as session:
+            procs = {"current": start(REPO, tmp / "state-current", endpoint, "current", tmp / "current.log"),
+                     "baseline": start(base_code, tmp / "state-baseline", endpoint, "baseline", tmp / "baseline.log")}
+            try:
+                for ns, p in procs.items():
+                    wait_ready(session, ns, p, tmp / f"{ns}.log")
+                sentence = "please " + " ".join(words[:3])
+                kinds = {
+                    "mappings": lambda i: "grounding/mappings",
+                    "mappings json": lambda i: "grounding/mappings?format=json",
+                    "mappings word=": lambda i: f"grounding/mappings?word={words[(i * 7919) % len(words)]}",
+                    "interpret": lambda i: f"grounding/interpret?text={sentence}",
+                    "interpret distinct": lambda i: "grounding/interpret?text=the " + " ".join(
+                        words[int(j)] for j in rng.integers(0, len(words), 4)),
+                }
+                print(f"{'query':<20} {'current ms':>11} {'p90':>7} {'baseline ms':>12} {'p90':>7} {'ratio':>7}")
+                for kind, selector in kinds.items():
+                    times = {"current": [], "baseline": []}
+                    for i in range(args.queries):
+                        sel = selector(i)
+                        for ns in (("current", "baseline") if i % 2 else ("baseline", "current")):
+                            times[ns].append(timed_get(session, f"{ns}/{sel}"))
+                    med = {ns: 1e3 * statistics.median(t) for ns, t in times.items()}
+                    p90 = {ns: 1e3 * float(np.percentile(t, 90)) for ns, t in times.items()}
+                    print(f"{kind:<20} {med['current']:>11.2f} {p90['current']:>7.2f} {med['baseline']:>12.2f} "
+                          f"{p90['baseline']:>7.2f} {med['baseline'] / med['current']:>7.1f}", flush=True)
+            finally:
+                for p in procs.values():
+                    p.terminate()
+                    p.wait(30)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
