@@ -12,7 +12,9 @@ client session, round trip timed (``session.get`` until the reply):
 * ``mappings json``: the same with ``format=json``;
 * ``mappings word=``: a different word each time (never the same selector twice);
 * ``interpret``: the same instruction again and again;
-* ``interpret distinct``: a different instruction each time.
+* ``interpret distinct``: a different instruction each time;
+* ``echo``: a queryable in its own process answering 100 constant bytes, the floor that Zenoh's
+  round trip on loopback sets on this machine at this moment.
 
     python benchmarks/bench_queries.py [--words 5000] [--queries 200] [--baseline cf46f0d]
 
@@ -83,6 +85,16 @@ def wait_ready(session: zenoh.Session, namespace: str, proc: subprocess.Popen, l
     raise RuntimeError(f"{namespace} not ready:\n{log.read_text()}")
 
 
+ECHO = """
+import sys, time, zenoh
+from common.zenoh_config import build_config
+with zenoh.open(build_config("client", connect=[sys.argv[1]])) as s:
+    q = s.declare_queryable("echo/grounding/mappings", lambda q: q.reply(q.key_expr, bytes(100)))
+    tok = s.liveliness().declare_token("echo/services/grounding")
+    sys.stdin.read()
+"""
+
+
 def timed_get(session: zenoh.Session, selector: str) -> float:
     t0 = time.perf_counter()
     replies = list(session.get(selector, timeout=10.0))
@@ -119,7 +131,9 @@ def main(argv=None) -> int:
         with zenoh.open(build_config("router", listen=[endpoint])), \
                 zenoh.open(build_config("client", connect=[endpoint])) as session:
             procs = {"current": start(REPO, tmp / "state-current", endpoint, "current", tmp / "current.log"),
-                     "baseline": start(base_code, tmp / "state-baseline", endpoint, "baseline", tmp / "baseline.log")}
+                     "baseline": start(base_code, tmp / "state-baseline", endpoint, "baseline", tmp / "baseline.log"),
+                     "echo": subprocess.Popen([sys.executable, "-c", ECHO, endpoint], cwd=REPO, stdin=subprocess.PIPE,
+                                              env=dict(os.environ, PYTHONPATH=str(REPO)))}
             try:
                 for ns, p in procs.items():
                     wait_ready(session, ns, p, tmp / f"{ns}.log")
@@ -132,6 +146,9 @@ def main(argv=None) -> int:
                     "interpret distinct": lambda i: "grounding/interpret?text=the " + " ".join(
                         words[int(j)] for j in rng.integers(0, len(words), 4)),
                 }
+                echo = [timed_get(session, "echo/grounding/mappings") for _ in range(args.queries)]
+                print(f"echo (Zenoh round trip floor): median {1e3 * statistics.median(echo):.2f} ms, "
+                      f"p90 {1e3 * float(np.percentile(echo, 90)):.2f}")
                 print(f"{'query':<20} {'current ms':>11} {'p90':>7} {'baseline ms':>12} {'p90':>7} {'ratio':>7}")
                 for kind, selector in kinds.items():
                     times = {"current": [], "baseline": []}
@@ -147,6 +164,8 @@ def main(argv=None) -> int:
                 for p in procs.values():
                     p.terminate()
                     p.wait(30)
+                    if p.stdin:
+                        p.stdin.close()
     return 0
 
 
