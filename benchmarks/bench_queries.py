@@ -18,7 +18,10 @@ client session, round trip timed (``session.get`` until the reply):
 
     python benchmarks/bench_queries.py [--words 5000] [--queries 200] [--baseline cf46f0d]
 
-Prints the median and p90 ms of each, and the ratio baseline / current.
+Prints the median and p90 ms of each, and the ratio baseline / current. First, in-process, what
+the read path costs the worker per change at that size: ``mappings()`` (what the worker computed
+after every change before) against ``view()`` (``mappings()`` and the view's copies), each after a
+new situation.
 """
 
 from __future__ import annotations
@@ -118,6 +121,15 @@ def main(argv=None) -> int:
     print(f"trained: {learner.n_situations} situations, {len(m['words'])} words grounded "
           f"({time.perf_counter() - t0:.0f} s)", flush=True)
     words = list(m["words"])
+    cost = {"mappings()": [], "view()": []}
+    for i in range(40):
+        kind = ("mappings()", "view()")[i % 2]
+        learner.partial_fit(f"extra-{i}", ["shape:1", "color:2"], tokens=["the", words[i], words[i + 40]])
+        t1 = time.perf_counter()
+        learner.mappings() if kind == "mappings()" else learner.view()
+        cost[kind].append(time.perf_counter() - t1)
+    print("worker per change: " + ", ".join(f"{k} {1e3 * statistics.median(v):.1f} ms" for k, v in cost.items()),
+          flush=True)
     rng = np.random.default_rng(1)
     with tempfile.TemporaryDirectory(prefix="bench-queries-") as tmp:
         tmp = Path(tmp)

@@ -4,7 +4,7 @@ The grounding worker makes a new :class:`Answers` after every change of a learne
 learned, a relabel) from the learner's :class:`~services.grounding.engine.LexiconView`, and swaps it
 in with one assignment. A query thread takes the current one and answers from it: no lock is
 shared with the learner, and the bytes of a selector already asked since the last change are
-sent again as they are (``grounding/mappings`` at 5,000 words is some 400 kB of msgpack).
+sent again as they are (``grounding/mappings`` at 5,000 words is 0.31 MB of msgpack, 0.44 MB of JSON).
 """
 
 from __future__ import annotations
