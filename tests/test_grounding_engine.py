@@ -302,3 +302,31 @@ def test_bad_arguments():
         CrossSituationalLearner("bogus")
     with pytest.raises(TypeError):
         CrossSituationalLearner(no_such_param=1)
+
+
+def test_a_view_is_a_snapshot_that_later_learning_leaves_alone():
+    """What queries read (LexiconView) answers as the learner did when it was made, however the
+    learner goes on; a new change gives a new view."""
+    import copy
+
+    from services.grounding.answers import Answers
+
+    learner = CrossSituationalLearner()
+    situations = list(V.scenario(1))
+    texts = ["please lift up the red coca cola", "the snowy unknownword box", "grab", "lift", "up the"]
+    for i, (combo, sentence) in enumerate(situations[:40]):
+        learner.partial_fit(f"s{i}", V.perfect_percepts(combo), text=sentence.text)
+    view = learner.view()
+    assert learner.view() is view  # no change, the same view
+    then = {t: learner.interpret(text=t) for t in texts}
+    mappings = copy.deepcopy(learner.mappings())
+    assert {t: view.interpret(text=t) for t in texts} == then and view.mappings == mappings
+    answers = Answers(view, max_cached=1)
+    assert answers.get("a", lambda: b"x") == b"x" and answers.get("a", lambda: b"y") == b"x"
+    assert answers.get("b", lambda: b"z") == b"z" and answers.get("b", lambda: b"w") == b"w"  # beyond the bound
+    for i, (combo, sentence) in enumerate(situations[40:], start=40):
+        learner.partial_fit(f"s{i}", V.perfect_percepts(combo), text=sentence.text)
+    learner.relabel("s0", ["shape:9"])
+    assert learner.view() is not view
+    assert {t: view.interpret(text=t) for t in texts} == then and view.mappings == mappings
+    assert learner.interpret(text=texts[0]) != then[texts[0]] or learner.mappings() != mappings

@@ -270,7 +270,8 @@ class GroundingNode:
         self.updates.put(self._full_mappings(self.answers[None]))
         if self.namespaces is not None:
             ns = fleet.split(situation)[0]
-            self.own_updates[ns].put(self._full_mappings(self.answers[ns]))
+            if ns in self.answers:  # a robot with nothing learned yet has no update to give
+                self.own_updates[ns].put(self._full_mappings(self.answers[ns]))
 
     @staticmethod
     def _full_mappings(answers: Answers) -> bytes:
