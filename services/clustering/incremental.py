@@ -119,6 +119,7 @@ class IncrementalDBSCAN:
         # Only the filled part of the buffers; the capacity is restored so that growth (and so
         # everything after a restart) happens exactly as it would have without one.
         state = self.__dict__.copy()
+        state.pop("_cores", None)  # a cache
         state["_capacity"] = len(self._count)
         for name in self._BUFFERS:
             state[name] = getattr(self, name)[:self.n]
@@ -191,11 +192,15 @@ class IncrementalDBSCAN:
         """
         z = np.asarray(z, dtype=np.float64)
         out = np.full(len(z), -1, dtype=np.int64)
-        core_idx = np.flatnonzero(self.core_mask())
+        # Cores change only on insertion: the core points are gathered once per store size.
+        cached = getattr(self, "_cores", None)
+        if cached is None or cached[0] != self.n:
+            core_idx = np.flatnonzero(self.core_mask())
+            c = self._x[core_idx]
+            cached = self._cores = (self.n, core_idx, c, np.einsum("ij,ij->i", c, c))
+        _, core_idx, c, c2 = cached
         if len(core_idx) == 0 or len(z) == 0:
             return out
-        c = self._x[core_idx]
-        c2 = np.einsum("ij,ij->i", c, c)
         for lo in range(0, len(z), chunk):
             q = z[lo:lo + chunk]
             d2 = np.einsum("ij,ij->i", q, q)[:, None] + c2[None, :] - 2.0 * (q @ c.T)

@@ -87,7 +87,7 @@ class ModalityConfig:
     full_below: int = 300
     refit_growth: float = 0.25
     model_size: int = 2500
-    refit_lag: float = 0.5
+    refit_lag: float = 1.0
     background: bool = True
     outlier_factor: float = 5.0
 
@@ -114,6 +114,8 @@ class ModalityClusterer:
         self._model: Model | None = None
         self._pending: BackgroundRefit | None = None
         self._force_refit = False
+        self._labels = np.empty(0, dtype=np.int64)  # the model's labels at the last update
+        self._id_of: dict[int, int] = {}  # public ID of each of those labels
 
     # -- storage -----------------------------------------------------------------------------
     @property
@@ -186,6 +188,24 @@ class ModalityClusterer:
                 self._pending.attach(lambda: self.features, c.background)
             self._pending.stored()
 
+    def _extend_ids(self, labels: np.ndarray) -> np.ndarray:
+        """IDs when no earlier percept's label changed: what :func:`match_ids` gives then (each
+        earlier cluster keeps its ID; a new percept takes its cluster's, a new cluster a fresh
+        one, in order of its first percept), without its O(n log n) contingency table."""
+        old = len(self.ids)
+        ids = np.empty(len(labels), dtype=np.int64)
+        ids[:old] = self.ids
+        for i in range(old, len(labels)):
+            lab = int(labels[i])
+            if lab == NOISE:
+                ids[i] = NOISE
+                continue
+            if lab not in self._id_of:
+                self._id_of[lab] = self.next_id
+                self.next_id += 1
+            ids[i] = self._id_of[lab]
+        return ids
+
     def update(self) -> np.ndarray:
         """Cluster everything stored; returns the indices of percepts whose ID changed.
 
@@ -213,7 +233,14 @@ class ModalityClusterer:
         previous = self.ids
         # A snapshot from before tenure was kept restores none: every old percept counts alike.
         tenure = self.tenure if len(self.tenure) == len(previous) else (previous != NOISE).astype(np.int64)
-        ids, self.next_id = match_ids(previous, labels, self.next_id, tenure)
+        if len(self._labels) == len(previous) and np.array_equal(labels[:len(previous)], self._labels):
+            ids = self._extend_ids(labels)
+        else:
+            ids, self.next_id = match_ids(previous, labels, self.next_id, tenure)
+            clustered = np.flatnonzero(labels != NOISE)
+            first = np.unique(labels[clustered], return_index=True)[1]
+            self._id_of = dict(zip(labels[clustered[first]].tolist(), ids[clustered[first]].tolist()))
+        self._labels = labels
         held = np.zeros(len(ids), dtype=np.int64)  # runs held so far, for the percepts that keep their ID
         held[:len(previous)] = np.where(ids[:len(previous)] == previous, tenure, 0)
         self.tenure = np.where(ids == NOISE, 0, held + 1)

@@ -137,7 +137,8 @@ def cluster_tree(x: np.ndarray, min_samples: int, distances: np.ndarray | None =
     k = min(min_samples, n)
     d = distances if distances is not None else squareform(pdist(x))
     core = np.partition(d, k - 1, axis=1)[:, k - 1]
-    mr = np.maximum(d, np.maximum(core[:, None], core[None, :]))
+    mr = np.maximum(core[:, None], core[None, :])
+    np.maximum(mr, d, out=mr)
     rows, cols, weights = _prim(mr)
     return ClusterTree(rows, cols, weights, core)
 

@@ -112,6 +112,11 @@ class Model:
         self._anchor = np.asarray(anchor, dtype=np.int64)
         self.clustered = len(self._member)
 
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state.pop("_last", None)  # a cache of labels()
+        return state
+
     def insert(self, x: np.ndarray) -> None:
         """Embed the next percepts, shape (k, dim), and place them in order (module doc)."""
         if len(x) == 0:
@@ -135,13 +140,22 @@ class Model:
     def labels(self) -> np.ndarray:
         """Cluster label of every stored percept, shape (n,): -1 noise."""
         inner = self.dbscan.labels()
-        member, anchor = self._member[:self.clustered], self._anchor[:self.clustered]
-        out = np.full(self.clustered, -1, dtype=np.int64)
+        last = getattr(self, "_last", None)
+        # While the model's own labels stay as they were, only the new percepts need placing.
+        start = 0
+        if last is not None and len(last[0]) <= len(inner) and np.array_equal(inner[:len(last[0])], last[0]):
+            start = len(last[1])
+        out = np.empty(self.clustered, dtype=np.int64)
+        out[:start] = last[1][:start] if start else out[:0]
+        member, anchor = self._member[start:self.clustered], self._anchor[start:self.clustered]
+        part = np.full(len(member), -1, dtype=np.int64)
         m = member >= 0
-        out[m] = inner[member[m]]
+        part[m] = inner[member[m]]
         a = anchor >= 0
-        out[a] = inner[anchor[a]]
-        return out
+        part[a] = inner[anchor[a]]
+        out[start:] = part
+        self._last = (inner, out)
+        return out.copy()
 
 
 def model_sample(ids: np.ndarray, n: int, size: int, seed: int = 0) -> np.ndarray:
