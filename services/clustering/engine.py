@@ -45,10 +45,18 @@ ACTION_GROUPS = tuple(i % 5 for i in range(ACTION_LENGTH))
 _REBUILT = ("config", "_raw")
 
 
-# The linear algebra here is small (125 x 125 to 308 x 308): BLAS threads only add hand-off
-# cost, and on a shared machine they spin against other processes (measured: eigh of 125 x 125
-# 33 ms with 2 threads under load, 8.6 ms with 1).
+# The linear algebra here is small (up to the model's 2,500 x 2,500): BLAS threads only add
+# hand-off cost, and on a shared machine they spin against other processes (measured: eigh of
+# 125 x 125 33 ms with 2 threads under load, 8.6 ms with 1). The limit is set for the whole
+# process, once, when the first engine is made: a refit runs in its own thread (.refit), and a
+# limit scoped to one thread's calls would be lifted under the other's feet.
 _BLAS = ThreadpoolController()
+_BLAS_LIMIT = []
+
+
+def _one_blas_thread() -> None:
+    if not _BLAS_LIMIT:
+        _BLAS_LIMIT.append(_BLAS.limit(limits=1))
 
 
 class RepeatedSituation(ValueError):
@@ -98,6 +106,7 @@ class ClusteringEngine:
     """
 
     def __init__(self, configs: dict[str, ModalityConfig] | None = None):
+        _one_blas_thread()
         configs = configs or default_configs()
         self.modalities = {m: ModalityClusterer(configs[m]) for m in MODALITIES}
         self.situations: list[SituationRecord] = []
@@ -304,12 +313,11 @@ class ClusteringEngine:
     def run(self, situation: str) -> ClusterResult:
         """Recluster every modality and build the result for ``situation``."""
         touched: set[int] = set()
-        with _BLAS.limit(limits=1):
-            for m in MODALITIES:
-                changed = self.modalities[m].update()
-                if len(changed):
-                    owner = np.asarray(self._owner[m])
-                    touched.update(np.unique(owner[changed]).tolist())
+        for m in MODALITIES:
+            changed = self.modalities[m].update()
+            if len(changed):
+                owner = np.asarray(self._owner[m])
+                touched.update(np.unique(owner[changed]).tolist())
         self.revision += 1
         current = self._index[situation]
         touched.discard(current)
