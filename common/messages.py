@@ -22,6 +22,24 @@ ACTION_DIM = 30
 FLOAT_DTYPES = ("<f4", "<f8")
 INT_DTYPES = ("<i1", "<i2", "<i4", "<i8", "|i1", "<u1", "|u1", "<u2", "<u4", "<u8")
 
+#: Physical plausibility bounds. Each is far beyond any real robot or tabletop scene, so that no
+#: genuine message is refused, and far below the float32 extremes (3e38) a broken or hostile
+#: producer sends, so that one such value never reaches clustering, where it would stretch the
+#: embedding of every percept.
+#:
+#: Metres: a table-top RGB-D sensor sees up to ~10 m and a lidar ~300 m; 1 km bounds every point,
+#: centroid, extent, viewpoint and plane offset.
+MAX_METRES = 1e3
+#: A histogram bin: the VFH and colour histograms are fractions (a block sums to 1) or, in PCL's
+#: convention, percentages (a bin at most 100 + 100 / (N - 1)), never negative.
+MAX_HISTOGRAM_BIN = 1e3
+#: An action matrix entry: a change of a joint over a subaction (m, rad), a mean base velocity
+#: (m/s) or a gripper flag; a mobile manipulator moves ~1 m/s and its joints a few rad.
+MAX_ACTION_ENTRY = 1e3
+#: A joint channel sample: a position (m, rad; a continuous joint may wind up many turns) or a
+#: velocity (m/s, rad/s).
+MAX_JOINT_VALUE = 1e6
+
 M = TypeVar("M", bound="Message")
 
 
@@ -88,6 +106,23 @@ def _vector(v: Any, name: str, n: int) -> list[float]:
             raise ContractError(name, f"expected {n} finite numbers, got {x!r}")
         out.append(float(x))
     return out
+
+
+def _bounded(arr: Any, name: str, limit: float, *, minimum: float | None = None, unit: str = ""):
+    """``arr`` (an array or a list of numbers) unchanged; ContractError when a finite value is
+    beyond ``limit`` in magnitude or below ``minimum``. NaN (an invalid reading) passes."""
+    a = np.asarray(arr, dtype=np.float64) if not isinstance(arr, np.ndarray) else arr
+    if a.size == 0:
+        return arr
+    with np.errstate(invalid="ignore"):
+        big = np.abs(a) > limit
+        low = (a < minimum) if minimum is not None else None
+    if big.any():
+        worst = a[big].flat[0]
+        raise ContractError(name, f"{float(worst):.3g}{unit} is not physically plausible (|value| <= {limit:g}{unit})")
+    if low is not None and low.any():
+        raise ContractError(name, f"{float(a[low].flat[0]):.3g}{unit} is below {minimum:g}{unit}")
+    return arr
 
 
 def _str_list(v: Any, name: str) -> list[str]:
@@ -159,7 +194,9 @@ class PointCloud(Message):
         colors = None
         if d.get("colors") is not None:
             colors = unpack_array(d["colors"], "colors", dtype=("|u1", "<u1"), shape=[points.shape[0], 3])
-        viewpoint = _vector(d.get("viewpoint", [0.0, 0.0, 0.0]), "viewpoint", 3)
+        _bounded(points, "points", MAX_METRES, unit=" m")
+        viewpoint = _bounded(_vector(d.get("viewpoint", [0.0, 0.0, 0.0]), "viewpoint", 3), "viewpoint",
+                             MAX_METRES, unit=" m")
         return cls(situation=situation, points=points, width=width, height=height, colors=colors,
                    stamp=_float(d, "stamp", default=0.0), frame=_str(d, "frame", default="camera"),
                    viewpoint=viewpoint)
@@ -204,7 +241,9 @@ class JointSamples(Message):
         for name, arr in raw.items():
             if not isinstance(name, str):
                 raise ContractError("channels", "channel names must be strings")
-            channels[name] = unpack_array(arr, f"channels.{name}", dtype=FLOAT_DTYPES + INT_DTYPES, shape=[n]).astype(np.float64)
+            channels[name] = _bounded(
+                unpack_array(arr, f"channels.{name}", dtype=FLOAT_DTYPES + INT_DTYPES, shape=[n]).astype(np.float64),
+                f"channels.{name}", MAX_JOINT_VALUE)
         subaction = None
         if d.get("subaction") is not None:
             subaction = unpack_array(d["subaction"], "subaction", dtype=INT_DTYPES, shape=[n]).astype(np.int64)
@@ -263,11 +302,14 @@ class ObjectFeature:
         try:
             return cls(
                 index=_int(d, "index", minimum=0),
-                centroid=_vector(_req(d, "centroid"), "centroid", 3),
-                extent=_vector(_req(d, "extent"), "extent", 3),
+                centroid=_bounded(_vector(_req(d, "centroid"), "centroid", 3), "centroid", MAX_METRES, unit=" m"),
+                extent=_bounded(_vector(_req(d, "extent"), "extent", 3), "extent", MAX_METRES, minimum=0.0,
+                                unit=" m"),
                 n_points=_int(d, "n_points", minimum=0),
-                shape=unpack_array(_req(d, "shape"), "shape", dtype="<f4", shape=[VFH_BINS], allow_nan=False),
-                color=unpack_array(_req(d, "color"), "color", dtype="<f4", shape=[None], allow_nan=False),
+                shape=_bounded(unpack_array(_req(d, "shape"), "shape", dtype="<f4", shape=[VFH_BINS],
+                                            allow_nan=False), "shape", MAX_HISTOGRAM_BIN, minimum=0.0),
+                color=_bounded(unpack_array(_req(d, "color"), "color", dtype="<f4", shape=[None], allow_nan=False),
+                               "color", MAX_HISTOGRAM_BIN, minimum=0.0),
             )
         except ContractError as exc:
             raise ContractError(f"{where}.{exc.field}", exc.reason) from None
@@ -297,7 +339,8 @@ class ObjectFeatures(Message):
         objects = [ObjectFeature.from_wire(o, f"objects[{i}]") for i, o in enumerate(objs)]
         if len({o.color.shape[0] for o in objects}) > 1:
             raise ContractError("objects", "colour histograms of one message differ in length")
-        return cls(situation=situation, plane=_vector(_req(d, "plane"), "plane", 4), objects=objects,
+        plane = _bounded(_vector(_req(d, "plane"), "plane", 4), "plane", MAX_METRES)
+        return cls(situation=situation, plane=plane, objects=objects,
                    stamp=_float(d, "stamp", default=0.0))
 
 
@@ -319,7 +362,8 @@ class ActionFeatures(Message):
     @classmethod
     def from_wire(cls, d: dict) -> ActionFeatures:
         return cls(situation=_situation(d),
-                   vector=unpack_array(_req(d, "vector"), "vector", dtype="<f4", shape=[ACTION_DIM], allow_nan=False),
+                   vector=_bounded(unpack_array(_req(d, "vector"), "vector", dtype="<f4", shape=[ACTION_DIM],
+                                                allow_nan=False), "vector", MAX_ACTION_ENTRY),
                    n_subactions=_int(d, "n_subactions", minimum=0), stamp=_float(d, "stamp", default=0.0))
 
 

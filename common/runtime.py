@@ -18,12 +18,14 @@ import logging
 import signal
 import sys
 import threading
+import warnings
 from collections.abc import Callable
 from typing import Any, Protocol
 
 import zenoh
 
 from common.keys import Keys
+from common.log_text import EscapingFilter
 from common.zenoh_config import DEFAULT_ENDPOINT, build_config
 
 
@@ -66,10 +68,21 @@ def service_parser(name: str, description: str, state: bool = False) -> argparse
 
 
 def configure_logging(name: str, level: str = "INFO") -> logging.Logger:
-    """One line per event on stderr, prefixed with the service name."""
+    """One line per event on stderr, prefixed with the service name.
+
+    Text from the wire in a record's arguments is escaped and truncated (:mod:`common.log_text`);
+    Python warnings (numpy's RuntimeWarnings among them) become one warning line each, naming
+    where they arose, instead of raw text on stderr.
+    """
     logging.basicConfig(level=getattr(logging, level), stream=sys.stderr,
                         format=f"%(asctime)s {name} %(levelname)s %(message)s")
-    return logging.getLogger(f"groundling.{name}")
+    for handler in logging.getLogger().handlers:
+        if not any(isinstance(f, EscapingFilter) for f in handler.filters):
+            handler.addFilter(EscapingFilter())
+    log = logging.getLogger(f"groundling.{name}")
+    warnings.showwarning = lambda message, category, filename, lineno, file=None, line=None: log.warning(
+        "%s in %s:%d: %s", category.__name__, filename, lineno, message)
+    return log
 
 
 def run_service(name: str, args: argparse.Namespace, start: StartFn) -> int:

@@ -86,9 +86,9 @@ def unpack_array(
         raise ContractError(field, "dtype must be a numpy dtype string such as '<f4'")
     try:
         dt = np.dtype(dt_str)
-    except TypeError as exc:
+    except (TypeError, ValueError, SyntaxError) as exc:  # numpy parses dtype strings with all three
         raise ContractError(field, f"unknown dtype {dt_str!r}") from exc
-    if dt.kind not in "biuf":
+    if dt.shape or dt.kind not in "biuf":
         raise ContractError(field, f"dtype {dt_str!r} is not numeric")
     if dt.byteorder == ">":
         raise ContractError(field, f"dtype {dt_str!r} is big endian; the contract is little endian")
@@ -125,6 +125,23 @@ def packb(d: dict) -> bytes:
     return msgpack.packb(d, use_bin_type=True, default=_default)
 
 
+#: What msgpack's exceptions that carry no message mean.
+_MSGPACK_REASONS = {
+    "StackError": "nested deeper than msgpack's limit",
+    "FormatError": "a byte that starts no msgpack value",
+    "ExtraData": "bytes after the first value",
+    "OutOfData": "truncated",
+}
+
+
+def _msgpack_reason(exc: Exception) -> str:
+    name = type(exc).__name__
+    text = str(exc).strip()
+    if not text or name in ("StackError", "FormatError"):
+        text = _MSGPACK_REASONS.get(name, "undecodable") + (f" ({text})" if text else "")
+    return f"{name}: {text}"
+
+
 def unpackb(payload: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_MAX_BYTES) -> dict:
     """Decode a msgpack map, refusing oversize payloads and anything that is not a map with string keys."""
     n = len(payload)
@@ -133,7 +150,7 @@ def unpackb(payload: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_MA
     try:
         d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=False)
     except Exception as exc:  # msgpack raises several unrelated types for garbage
-        raise ContractError("payload", f"not valid msgpack ({type(exc).__name__}: {exc})") from exc
+        raise ContractError("payload", f"not valid msgpack: {_msgpack_reason(exc)}") from exc
     if not isinstance(d, dict):
         raise ContractError("payload", f"must be a msgpack map, got {type(d).__name__}")
     if not all(isinstance(k, str) for k in d):

@@ -53,12 +53,19 @@ class ActionsNode:
         except ContractError as exc:
             self.log.error("dropped JointSamples on %s: %s", sample.key_expr, exc)
             return
+        except Exception as exc:  # a decoder bug must still be one log line, not a traceback in Zenoh
+            self.log.error("dropped JointSamples on %s: undecodable (%s: %s)", sample.key_expr,
+                           type(exc).__name__, exc)
+            return
         try:
             with self.lock:
                 status = self.assembler.add(msg.situation, msg.t, msg.channels, msg.subaction, msg.end,
                                             time.monotonic())
         except ValueError as exc:
             self.log.error("situation %s: chunk dropped: %s", msg.situation, exc)
+            return
+        except Exception:  # one bad chunk must not raise into Zenoh's callback thread
+            self.log.exception("situation %s: chunk failed", msg.situation)
             return
         if status != "added":
             self.log.debug("situation %s: %s chunk ignored", msg.situation, status)

@@ -96,14 +96,16 @@ class ActionPipeline:
                 continue
             x = np.asarray(channels[src], dtype=np.float64)
             bad = int((~np.isfinite(x)).sum())
+            n_inf = int(np.isinf(x).sum())
+            what = " and ".join(f"{k} {name}" for k, name in ((bad - n_inf, "NaN"), (n_inf, "infinite")) if k)
             if bad > self.max_nan_fraction * x.size:
-                raise ValueError(f"channel {src!r}: {bad} of {x.size} samples are NaN "
-                                 f"(more than {self.max_nan_fraction:.0%})")
+                raise ValueError(f"channel {src!r}: {what} of {x.size} samples "
+                                 f"(more than {self.max_nan_fraction:.0%} not finite)")
             if bad:
                 spec = self.channel_map.specs.get(contract_name)
                 binary = contract_name == "gripper_closing" and (spec is None or spec.derive == "none")
                 x, _ = repair_gaps(t, x, binary=binary)
-                notes.append(f"{bad} NaN samples of {src!r} interpolated")
+                notes.append(f"{what} samples of {src!r} interpolated")
             clean[src] = x
         mapped = self.channel_map.apply(t, clean)
         feature = extract(t, mapped, None if marks is None else np.asarray(marks), self.params, self.use_marks)
