@@ -39,6 +39,11 @@ MAX_ACTION_ENTRY = 1e3
 #: A joint channel sample: a position (m, rad; a continuous joint may wind up many turns) or a
 #: velocity (m/s, rad/s).
 MAX_JOINT_VALUE = 1e6
+#: Characters of an instruction: one spoken sentence is well under a thousand.
+MAX_UTTERANCE_CHARS = 10_000
+#: Percepts of one situation (its objects' shapes and colours and its action): a table holds tens
+#: of objects, never thousands.
+MAX_PERCEPTS_PER_SITUATION = 10_000
 
 M = TypeVar("M", bound="Message")
 
@@ -132,6 +137,8 @@ def _str_list(v: Any, name: str) -> list[str]:
 
 
 def _percept_list(v: Any, name: str) -> list[str]:
+    if isinstance(v, (list, tuple)) and len(v) > MAX_PERCEPTS_PER_SITUATION:
+        raise ContractError(name, f"{len(v)} percepts; a situation has at most {MAX_PERCEPTS_PER_SITUATION}")
     out = _str_list(v, name)
     for p in out:
         modality, sep, ident = p.partition(":")
@@ -273,7 +280,11 @@ class Utterance(Message):
             tokens = _str_list(d["tokens"], "tokens")
             if not tokens:
                 raise ContractError("tokens", "must not be empty when given")
-        return cls(situation=_situation(d), text=_str(d, "text", nonempty=tokens is None), tokens=tokens)
+        text = _str(d, "text", nonempty=tokens is None)
+        for what, n in (("text", len(text)), ("tokens", sum(map(len, tokens or ())))):
+            if n > MAX_UTTERANCE_CHARS:
+                raise ContractError(what, f"{n} characters; an instruction has at most {MAX_UTTERANCE_CHARS}")
+        return cls(situation=_situation(d), text=text, tokens=tokens)
 
 
 @dataclass

@@ -48,12 +48,15 @@ class ClusteringNode:
         Where the state lives; None keeps it in memory only.
     wait : float
         Join timeout, seconds.
+    max_pending_bytes : int
+        Bytes of features the half-joined situations may hold; the oldest is dropped beyond.
     configs : dict, optional
         Per-modality settings (:func:`~services.clustering.engine.default_configs`).
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, log: logging.Logger, state_dir=None,
-                 wait: float = 5.0, configs=None, repeat_percepts: bool = False):
+                 wait: float = 5.0, configs=None, repeat_percepts: bool = False,
+                 max_pending_bytes: int = 64 * 1024 * 1024):
         self.log = log
         self.repeat_percepts = repeat_percepts
         self.engine = ClusteringEngine(configs)
@@ -62,7 +65,7 @@ class ClusteringNode:
             n = self.state.load(self.engine)
             if n:
                 log.info("restored %d situations (revision %d) from %s", n, self.engine.revision, state_dir)
-        self.join = JoinBuffer(wait)
+        self.join = JoinBuffer(wait, max_bytes=max_pending_bytes)
         self._queue: queue.Queue = queue.Queue()
         self._pub = declare_publisher(session, keys.clusters)
         if self.state is not None and self.state.unpublished:
@@ -119,7 +122,7 @@ class ClusteringNode:
             return
         sit = msg.situation
         if sit in self.engine:
-            self.log.debug("situation %s already clustered; %s message ignored", sit, kind)
+            self._ignore_clustered(sit, kind, now)
             if self.repeat_percepts:
                 # A repeat changes nothing, but it is answered with the situation's current
                 # percepts, so that a grounding that missed them (it was restarting) can join it,
@@ -142,6 +145,18 @@ class ClusteringNode:
             return
         if not fresh:
             self.log.debug("repeated %s message of situation %s ignored", kind, sit)
+        for old, pending in self.join.over_budget():
+            self.log.warning("too many half-joined situations (> %d or > %d bytes): dropped %s, which waited "
+                             "for its %s", self.join.max_count, self.join.max_bytes, old,
+                             "action" if pending.has_objects else "objects")
+
+    def _ignore_clustered(self, sit: str, kind: str, now: float) -> None:
+        went_alone = self.join.late(sit, kind)
+        if went_alone is not None:
+            self.log.warning("late %s of situation %s dropped: it arrived %.1f s after the situation was "
+                             "clustered without it", kind, sit, now - went_alone)
+        else:
+            self.log.debug("situation %s already clustered; %s message ignored", sit, kind)
 
     def _cluster(self, situation: str, pending) -> None:
         if not pending.complete:
@@ -186,6 +201,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The clustering service's own options (beyond the contract's)."""
     parser.add_argument("--wait", type=float, default=5.0, metavar="S",
                         help="seconds a situation's objects or action wait for the other half (default 5)")
+    parser.add_argument("--max-pending-mb", type=float, default=64.0, metavar="MB",
+                        help="MiB of features half-joined situations may hold; the oldest is dropped beyond (default 64)")
     parser.add_argument("--repeat-percepts", action="store_true",
                         help="answer a repeat of a clustered situation by publishing its current percepts "
                              "again (lets a restarted grounding catch up; the deployments turn it on)")
@@ -213,4 +230,5 @@ def start(session: zenoh.Session, keys: Keys, args: argparse.Namespace, log: log
             overrides[m] = per
     return ClusteringNode(session, keys, log, state_dir=args.state_dir, wait=args.wait,
                           configs=default_configs(**overrides),
-                          repeat_percepts=getattr(args, "repeat_percepts", False))
+                          repeat_percepts=getattr(args, "repeat_percepts", False),
+                          max_pending_bytes=int(getattr(args, "max_pending_mb", 64.0) * 2**20))

@@ -14,7 +14,7 @@ def start(session, keys, args, log):
 
     store = GroundingStore(args.state_dir, snapshot_every=args.snapshot_every, fsync=not args.no_fsync)
     return GroundingNode(session, keys, store, log, mode=args.learner_mode, max_pending=args.max_pending,
-                         pending_timeout=args.pending_timeout)
+                         pending_timeout=args.pending_timeout, max_pending_bytes=int(args.max_pending_mb * 2**20))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -23,6 +23,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="refined (default): resolves ambiguity inside a situation; paper: Algorithm as written")
     parser.add_argument("--max-pending", type=int, default=1000,
                         help="half-joined situations kept while waiting for their other half (default 1000)")
+    parser.add_argument("--max-pending-mb", type=float, default=16.0, metavar="MB",
+                        help="MiB the half-joined situations may hold; the oldest is dropped beyond (default 16)")
     parser.add_argument("--pending-timeout", type=float, default=300.0,
                         help="seconds a half-joined situation waits before it is dropped (default 300)")
     parser.add_argument("--snapshot-every", type=int, default=200, help="log records between snapshots (default 200)")

@@ -11,8 +11,7 @@ import logging
 import queue
 import threading
 import time
-from collections import OrderedDict
-from dataclasses import dataclass, field
+import re
 from urllib.parse import unquote
 
 import zenoh
@@ -22,9 +21,19 @@ from common.keys import Keys
 from common.messages import Mappings, PerceptClusters, Utterance, decode, encode
 from common.wire import JSON, MSGPACK, ContractError, dumps_json, packb, unpackb
 from services.grounding.engine import CrossSituationalLearner
+from services.grounding.join import HalfJoin, Slot
 from services.grounding.store import GroundingStore
 
 _STOP = object()
+
+#: Characters of an instruction ``interpret`` grounds at most; a spoken instruction is a sentence,
+#: and the learner's lock is held while it is grounded.
+MAX_INTERPRET_CHARS = 10_000
+#: How far ahead of the highest revision seen a PerceptClusters' revision may be. Clustering counts
+#: one revision per situation it clusters, so a genuine jump is the number of situations clustered
+#: while grounding was away; a forged ``revision: 10**9`` would make every genuine relabel of its
+#: situation after it look stale.
+MAX_REVISION_JUMP = 100_000
 
 
 def apply_record(learner: CrossSituationalLearner, record: dict, revisions: dict[str, int]) -> None:
@@ -38,24 +47,36 @@ def apply_record(learner: CrossSituationalLearner, record: dict, revisions: dict
         raise ValueError(f"unknown log record {record['op']!r}")
 
 
-@dataclass
-class _Pending:
-    since: float
-    utterance: Utterance | None = None
-    clusters: PerceptClusters | None = None
-    warned: bool = field(default=False)
-
-
 class QueryError(Exception):
     """A query that cannot be answered; its message goes back in ``reply_err``."""
 
 
+_BAD_ESCAPE = re.compile(r"%(?![0-9A-Fa-f]{2})")
+
+
 def parse_parameters(query_params: str) -> dict[str, str]:
-    """``a=1;b=x%20y`` -> ``{"a": "1", "b": "x y"}`` (values percent-decoded)."""
-    out = {}
+    """``a=1;b=x%20y`` -> ``{"a": "1", "b": "x y"}`` (values percent-decoded), strictly.
+
+    Raises
+    ------
+    QueryError
+        A parameter given twice, a ``&`` (Zenoh separates parameters with ``;``, so ``&`` would end
+        up inside a value), a malformed percent escape or one that is not UTF-8.
+    """
+    out: dict[str, str] = {}
     for part in filter(None, query_params.split(";")):
+        if "&" in part:
+            raise QueryError(f"{part!r}: separate parameters with ';', not '&' (a literal '&' is %26)")
+        if _BAD_ESCAPE.search(part):
+            raise QueryError(f"{part!r}: '%' must start a two-digit hex escape such as %20")
         k, _, v = part.partition("=")
-        out[unquote(k)] = unquote(v)
+        try:
+            k, v = unquote(k, errors="strict"), unquote(v, errors="strict")
+        except UnicodeDecodeError:
+            raise QueryError(f"{part!r}: percent escapes are not UTF-8") from None
+        if k in out:
+            raise QueryError(f"parameter {k!r} given more than once")
+        out[k] = v
     return out
 
 
@@ -82,14 +103,17 @@ class GroundingNode:
     ----------
     max_pending : int
         Situations waiting for their other half; the oldest is dropped, with a warning, beyond it.
+    max_pending_bytes : int
+        Bytes the waiting halves may hold; the oldest situation is dropped, with a warning, beyond.
     pending_timeout : float
         Seconds a half-joined situation waits before it is dropped with a warning.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, store: GroundingStore, log: logging.Logger,
-                 mode: str = "refined", max_pending: int = 1000, pending_timeout: float = 300.0):
+                 mode: str = "refined", max_pending: int = 1000, pending_timeout: float = 300.0,
+                 max_pending_bytes: int = 16 * 1024 * 1024):
         self.session, self.keys, self.store, self.log = session, keys, store, log
-        self.max_pending, self.pending_timeout = max_pending, pending_timeout
+        self.join = HalfJoin(max_pending, max_pending_bytes, pending_timeout)
         # situation -> revision of the clustering run its applied percepts came from. Older
         # messages (a publisher cache replaying history after a restart) are then ignored, so the
         # subscriptions can take history and a restart misses no relabel.
@@ -103,7 +127,7 @@ class GroundingNode:
 
         self.learner = store.recover(from_snapshot, lambda learner, rec: apply_record(learner, rec, self.revisions))
         self.lock = threading.Lock()
-        self.pending: OrderedDict[str, _Pending] = OrderedDict()
+        self.max_revision = max(self.revisions.values(), default=-1)
         self.mappings = self.learner.mappings()
         self.inbox: queue.Queue = queue.Queue(maxsize=100_000)
         self.worker = threading.Thread(target=self._work, name="grounding-worker", daemon=True)
@@ -152,47 +176,58 @@ class GroundingNode:
     def _known(self, situation: str) -> bool:
         return situation in self.learner
 
-    def _slot(self, situation: str) -> _Pending:
-        slot = self.pending.get(situation)
-        if slot is None:
-            slot = self.pending[situation] = _Pending(since=time.monotonic())
-            while len(self.pending) > self.max_pending:
-                old, _ = self.pending.popitem(last=False)
-                self.log.warning("too many half-joined situations (> %d); dropped %s", self.max_pending, old)
-        return slot
+    def _bound_pending(self) -> None:
+        for situation, slot in self.join.over_budget():
+            self.log.warning("too many half-joined situations (> %d or > %d bytes); dropped %s, which waited "
+                             "for its %s", self.join.max_count, self.join.max_bytes, situation, slot.missing)
 
     def _take_utterance(self, u: Utterance) -> None:
         if self._known(u.situation):
             self.log.debug("repeat utterance for %s ignored", u.situation)
             return
-        slot = self._slot(u.situation)
-        slot.utterance = u
+        slot, taken = self.join.add_utterance(u, time.monotonic())
+        if not taken:
+            if slot.utterance.text != u.text or slot.utterance.tokens != u.tokens:
+                self.log.warning("situation %s: a second, different utterance %r before the join ignored; "
+                                 "the first one, %r, stands", u.situation, u.text, slot.utterance.text)
+            return
         self._try_join(u.situation, slot)
+        self._bound_pending()
+
+    def _trusted_revision(self, c: PerceptClusters) -> bool:
+        """False (logged) for a revision implausibly far ahead of the highest one seen."""
+        if self.max_revision >= 0 and c.revision > self.max_revision + MAX_REVISION_JUMP:
+            self.log.error("PerceptClusters of %s refused: revision %d is more than %d ahead of the last seen (%d); "
+                           "only the clustering service publishes percepts/clusters", c.situation, c.revision,
+                           MAX_REVISION_JUMP, self.max_revision)
+            return False
+        self.max_revision = max(self.max_revision, c.revision)
+        return True
 
     def _take_clusters(self, c: PerceptClusters) -> None:
+        if not self._trusted_revision(c):
+            return
         for situation, percepts in c.relabeled.items():
-            pending = self.pending.get(situation)
+            pending = self.join.get(situation)
             if self._known(situation):
                 self._relabel(situation, percepts, c.revision)
             elif pending is not None and pending.clusters is not None:
-                if c.revision > pending.clusters.revision:
-                    pending.clusters = PerceptClusters(situation, c.revision, list(percepts))
+                self.join.update_clusters(pending, PerceptClusters(situation, c.revision, list(percepts)))
             else:
                 self.log.warning("relabel of unknown situation %s skipped", situation)
         if self._known(c.situation):
             self._relabel(c.situation, c.percepts, c.revision)
         else:
-            slot = self._slot(c.situation)
-            if slot.clusters is None or c.revision >= slot.clusters.revision:
-                slot.clusters = c
+            slot, _ = self.join.add_clusters(c, time.monotonic())
             self._try_join(c.situation, slot)
+            self._bound_pending()
         if c.relabeled:
             self._publish()
 
-    def _try_join(self, situation: str, slot: _Pending) -> None:
-        if slot.utterance is None or slot.clusters is None:
+    def _try_join(self, situation: str, slot: Slot) -> None:
+        if slot.utterance is None or slot.clusters is None or situation not in self.join:
             return
-        del self.pending[situation]
+        self.join.pop(situation)
         u, c = slot.utterance, slot.clusters
         with self.lock:
             learned = self.learner.partial_fit(situation, c.percepts, text=u.text, tokens=u.tokens)
@@ -225,14 +260,9 @@ class GroundingNode:
         self.updates.put(packb(Mappings.from_wire(self.mappings).to_wire()))
 
     def _expire(self) -> None:
-        now = time.monotonic()
-        while self.pending:
-            situation, slot = next(iter(self.pending.items()))
-            if now - slot.since < self.pending_timeout:
-                return
-            del self.pending[situation]
-            missing = "percept clusters" if slot.clusters is None else "utterance"
-            self.log.warning("situation %s expired after %.0f s without its %s", situation, self.pending_timeout, missing)
+        for situation, slot in self.join.expired(time.monotonic()):
+            self.log.warning("situation %s expired after %.0f s without its %s", situation, self.join.timeout,
+                             slot.missing)
 
     # -- queries ---------------------------------------------------------------------------------
 
@@ -286,6 +316,8 @@ class GroundingNode:
                     text = raw.decode("utf-8", errors="strict")
             if not isinstance(text, str) or not text.strip():
                 raise QueryError("give the instruction as text=<instruction> (or as the query payload)")
+            if len(text) > MAX_INTERPRET_CHARS:
+                raise QueryError(f"text of {len(text)} characters; an instruction has at most {MAX_INTERPRET_CHARS}")
             with self.lock:
                 body = self.learner.interpret(text=text)
             self._reply(query, params, body)
