@@ -21,7 +21,7 @@ def start(session, keys, args, log):
     # a second OpenBLAS thread only spins and takes a core from Zenoh and the other services.
     threadpool_limits(1, "blas")
     return PerceptionNode(session, keys, PerceptionPipeline(), log, queue_size=args.queue_size,
-                          max_bytes=int(args.max_cloud_mb * 1024 * 1024))
+                          max_bytes=int(args.max_cloud_mb * 1024 * 1024), max_points=args.max_points)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,9 +30,14 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"clouds waiting at most; beyond, the oldest is dropped (default {DEFAULT_QUEUE})")
     parser.add_argument("--max-cloud-mb", type=float, default=DEFAULT_MAX_MB, metavar="MB",
                         help=f"largest PointCloud payload accepted, in MiB (default {DEFAULT_MAX_MB})")
+    parser.add_argument("--max-points", type=int, default=640 * 480, metavar="N",
+                        help="per-frame point budget of an organized cloud; a larger one is strided down to it, "
+                             "an unorganized one to a third of it (default 307200, a VGA depth image)")
     args = parser.parse_args(argv)
     if args.queue_size < 1:
         parser.error("--queue-size must be at least 1")
+    if args.max_points < 1000:
+        parser.error("--max-points must be at least 1000")
     if args.max_cloud_mb <= 0:
         parser.error("--max-cloud-mb must be positive")
     return run_service("perception", args, start)

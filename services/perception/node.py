@@ -12,16 +12,25 @@ Bad input never stops the service: an undecodable or invalid cloud (wrong dtype,
 not matching the points, payload over the limit, ...) is logged as an error and dropped; a cloud
 with no valid points or no table gives an ObjectFeatures with no objects and the plane
 ``[0, 0, 0, 0]``, so that downstream stages learn that the situation showed nothing.
+
+A cloud larger than the per-frame point budget is downsampled before the pipeline sees it, with a
+warning (:func:`within_point_budget`): an organized cloud keeps every k-th row and column (it stays
+organized), an unorganized one every k-th point. The budget bounds the time one frame can take, so
+a huge cloud (a misconfigured sensor, a hostile client) delays the next situations by seconds
+instead of a minute, and their objects still reach clustering within its join wait.
 """
 
 from __future__ import annotations
 
 import collections
 import copy
+import dataclasses
 import logging
+import math
 import threading
 import time
 
+import numpy as np
 import zenoh
 
 from common.delivery import declare_publisher, declare_subscriber
@@ -32,6 +41,13 @@ from common.wire import ContractError, unpackb
 from services.perception.pipeline import FrameResult, PerceptionPipeline
 
 NO_PLANE = [0.0, 0.0, 0.0, 0.0]
+#: Points of one frame the pipeline takes at most: a VGA depth image (640 x 480), what the robot's
+#: RGB-D camera and the simulator give. An organized 4.37M-point cloud strided to it takes ~0.3 s.
+MAX_POINTS = 640 * 480
+#: Unorganized clouds take a smaller budget: without the image grid, segmentation estimates
+#: normals by neighbour search over every voxel above the table, ~10x the cost per point (a
+#: table scene of 271k points 2.8 s; 100k points of a plane and random clutter 4.3 s).
+MAX_UNORGANIZED_POINTS = MAX_POINTS // 3
 
 
 def decode_cloud(payload: bytes, max_bytes: int = PointCloud.max_bytes) -> PointCloud:
@@ -60,6 +76,36 @@ def process_payload(payload: bytes, pipeline: PerceptionPipeline,
     return process_cloud(decode_cloud(payload, max_bytes), pipeline)
 
 
+def within_point_budget(cloud: PointCloud, max_points: int = MAX_POINTS,
+                        max_unorganized: int = MAX_UNORGANIZED_POINTS) -> tuple[PointCloud, int]:
+    """``cloud`` downsampled to the point budget, and the stride used (1: unchanged).
+
+    An organized cloud (``height > 1``) keeps every k-th row and column, the smallest k that fits
+    ``max_points``; an unorganized one every k-th point, the smallest k that fits ``max_unorganized``.
+    The arrays are copies, so the payload the cloud was decoded from can be freed.
+    """
+    n = cloud.points.shape[0]
+    if cloud.height > 1:
+        if n <= max_points:
+            return cloud, 1
+        k = math.ceil(math.sqrt(n / max_points))
+        while math.ceil(cloud.height / k) * math.ceil(cloud.width / k) > max_points:
+            k += 1
+        grid = (slice(None, None, k), slice(None, None, k))
+        pts = np.ascontiguousarray(cloud.points.reshape(cloud.height, cloud.width, 3)[grid])
+        cols = (None if cloud.colors is None
+                else np.ascontiguousarray(cloud.colors.reshape(cloud.height, cloud.width, 3)[grid]))
+        h, w = pts.shape[:2]
+        return dataclasses.replace(cloud, points=pts.reshape(-1, 3), width=w, height=h,
+                                   colors=None if cols is None else cols.reshape(-1, 3)), k
+    if n <= max_unorganized:
+        return cloud, 1
+    k = math.ceil(n / max_unorganized)
+    pts = np.ascontiguousarray(cloud.points[::k])
+    cols = None if cloud.colors is None else np.ascontiguousarray(cloud.colors[::k])
+    return dataclasses.replace(cloud, points=pts, width=pts.shape[0], height=1, colors=cols), k
+
+
 def process_cloud(cloud: PointCloud, pipeline: PerceptionPipeline) -> tuple[ObjectFeatures, bytes]:
     """Run the pipeline on one decoded cloud and encode the result."""
     result = pipeline.process(cloud.points, cloud.colors, cloud.width, cloud.height, cloud.viewpoint)
@@ -80,11 +126,16 @@ class PerceptionNode:
         Clouds waiting at most; beyond, the oldest is dropped.
     max_bytes : int
         Largest cloud payload accepted.
+    max_points : int
+        Per-frame point budget of an organized cloud (:func:`within_point_budget`); an
+        unorganized cloud's is a third of it.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, pipeline: PerceptionPipeline,
-                 log: logging.Logger, queue_size: int = 8, max_bytes: int = PointCloud.max_bytes):
+                 log: logging.Logger, queue_size: int = 8, max_bytes: int = PointCloud.max_bytes,
+                 max_points: int = MAX_POINTS):
         self.keys, self.pipeline, self.log, self.max_bytes = keys, pipeline, log, max_bytes
+        self.max_points = int(max_points)
         # Each situation starts from the pipeline's initial state (a copy of it), never from the
         # state the situation before left (its tracked table plane, its RANSAC generators' draws):
         # a situation's objects then depend on its own cloud alone, so a restarted service (a fresh
@@ -96,6 +147,7 @@ class PerceptionNode:
         self.queue: collections.deque[bytes] = collections.deque()
         self.queue_size = max(1, int(queue_size))
         self.dropped = 0
+        self.queued_bytes = 0
         self.ready = threading.Condition()
         self.stopping = False
         self.publisher = declare_publisher(session, keys.object_features)
@@ -105,31 +157,46 @@ class PerceptionNode:
         self.subscriber = declare_subscriber(session, keys.cloud, self._on_cloud)
 
     def _on_cloud(self, sample: zenoh.Sample) -> None:
+        if len(sample.payload) > self.max_bytes:  # refused now rather than queued as a copy
+            self.log.error("dropped PointCloud on %s: payload: %d bytes exceeds the limit of %d", self.keys.cloud,
+                           len(sample.payload), self.max_bytes)
+            return
         payload = sample.payload.to_bytes()
         with self.ready:
-            if len(self.queue) >= self.queue_size:
-                self.queue.popleft()
+            # Bounded in count and in bytes (two of the largest payloads), the newest always kept.
+            while self.queue and (len(self.queue) >= self.queue_size
+                                  or self.queued_bytes + len(payload) > 2 * self.max_bytes):
+                self.queued_bytes -= len(self.queue.popleft())
                 self.dropped += 1
-                self.log.warning("queue full (%d clouds): dropped the oldest waiting cloud (%d so far)",
-                                 self.queue_size, self.dropped)
+                self.log.warning("queue full (%d clouds, %d bytes): dropped the oldest waiting cloud (%d so far)",
+                                 len(self.queue) + 1, self.queued_bytes, self.dropped)
             self.queue.append(payload)
+            self.queued_bytes += len(payload)
             self.ready.notify()
 
+    def _next(self) -> list[bytes] | None:
+        """The next payload in a one-item list (None when stopping)."""
+        with self.ready:
+            while not self.queue and not self.stopping:
+                self.ready.wait()
+            if self.stopping:
+                return None
+            payload = self.queue.popleft()
+            self.queued_bytes -= len(payload)
+            return [payload]
+
     def _work(self) -> None:
-        while True:
-            with self.ready:
-                while not self.queue and not self.stopping:
-                    self.ready.wait()
-                if self.stopping:
-                    return
-                payload = self.queue.popleft()
-            self.handle(payload)
+        # box.pop() hands the payload over with no reference left here, so handle() can free it
+        # once the cloud is decoded and budgeted.
+        while (box := self._next()) is not None:
+            self.handle(box.pop())
 
     def handle(self, payload: bytes) -> ObjectFeatures | None:
         """Process one cloud payload and publish its features; None when the cloud was refused."""
         start = time.perf_counter()
         try:
-            cloud = decode_cloud(payload, self.max_bytes)
+            cloud = self._budgeted(decode_cloud(payload, self.max_bytes))
+            del payload  # the budgeted cloud holds copies; the (possibly huge) payload can go
             msg, encoded = process_cloud(cloud, self._pipeline_for(cloud.situation))
         except ContractError as exc:
             self.log.error("dropped PointCloud on %s: %s", self.keys.cloud, exc)
@@ -146,6 +213,16 @@ class PerceptionNode:
         self.log.info("situation %s: %d objects in %.0f ms", msg.situation, len(msg.objects),
                       1000 * (time.perf_counter() - start))
         return msg
+
+    def _budgeted(self, cloud: PointCloud) -> PointCloud:
+        n = cloud.points.shape[0]
+        small, k = within_point_budget(cloud, self.max_points, self.max_points // 3)
+        if k > 1:
+            self.log.warning("situation %s: %d points (%d x %d) over the per-frame budget of %d; every %d%s kept "
+                             "(%d points)", cloud.situation, n, cloud.width, cloud.height,
+                             self.max_points if cloud.height > 1 else self.max_points // 3, k,
+                             " row and column" if cloud.height > 1 else "th point", small.points.shape[0])
+        return small
 
     def _pipeline_for(self, situation: str) -> PerceptionPipeline:
         if situation != self._situation:
