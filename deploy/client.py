@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 import sys
+import time
 from urllib.parse import quote
 
 import zenoh
@@ -54,6 +56,48 @@ def _config(args: argparse.Namespace) -> zenoh.Config:
         conf.insert_json5("transport/auth/usrpwd/user", json.dumps(args.user))
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
     return conf
+
+
+def _endpoints(conf: zenoh.Config) -> list[str]:
+    try:
+        return list(json.loads(conf.get_json("connect/endpoints")) or [])
+    except Exception:  # an unusual configuration: no endpoint to probe
+        return []
+
+
+def _listening(endpoint: str, timeout: float = 1.0) -> bool:
+    """Whether something accepts TCP connections at a ``tcp/`` or ``tls/`` ``host:port`` endpoint."""
+    proto, _, addr = endpoint.partition("/")
+    if proto not in ("tcp", "tls") or ":" not in addr:
+        return False
+    host, _, port = addr.split("#", 1)[0].rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+def connect_failure(conf: zenoh.Config, exc: Exception) -> str:
+    """Why a session could not open, in words a user can act on: no router at the endpoints, or a
+    router that is there and refused us (credentials, TLS certificates)."""
+    endpoints = _endpoints(conf)
+    up = [e for e in endpoints if _listening(e)]
+    if up:
+        return (f"refused by the router at {', '.join(up)} (credentials? check --user and --passwords, "
+                f"or the TLS settings of --zenoh-config): {exc}")
+    where = ", ".join(endpoints) if endpoints else "the configured endpoints"
+    return f"no router at {where} (is it running? `groundling up` starts one): {exc}"
+
+
+def wait_for_receiver(publisher: zenoh.Publisher, timeout: float) -> bool:
+    """Whether some subscriber matches ``publisher`` within ``timeout`` seconds (Zenoh's matching status)."""
+    deadline = time.monotonic() + timeout
+    while not publisher.matching_status.matching:
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.05)
+    return True
 
 
 def get_one(session: zenoh.Session, selector: str, timeout: float) -> dict:
@@ -112,7 +156,7 @@ def run(name: str, args: argparse.Namespace) -> int:
     try:
         session = zenoh.open(conf)
     except Exception as exc:
-        print(f"groundling {name}: cannot connect: {exc}", file=sys.stderr)
+        print(f"groundling {name}: cannot connect: {connect_failure(conf, exc)}", file=sys.stderr)
         return 1
     with session:
         try:
@@ -147,7 +191,15 @@ def run(name: str, args: argparse.Namespace) -> int:
             if name == "say":
                 msg = Utterance(situation=args.situation, text=args.text, tokens=args.tokens)
                 Utterance.from_wire(msg.to_wire())  # refuse what the services would refuse
-                session.put(keys.utterance, encode(msg), encoding=zenoh.Encoding(MSGPACK))
+                pub = session.declare_publisher(keys.utterance, encoding=zenoh.Encoding(MSGPACK))
+                try:
+                    if not wait_for_receiver(pub, min(args.timeout, 3.0)):
+                        print(f"groundling say: nothing receives {keys.utterance}: no grounding service subscribes "
+                              f"to it (is it running, under this --namespace?); not published", file=sys.stderr)
+                        return 1
+                    pub.put(encode(msg))
+                finally:
+                    pub.undeclare()
                 print(f"published on {keys.utterance}: {args.text!r} ({args.situation})", file=sys.stderr)
                 return 0
         except (LookupError, ContractError) as exc:
