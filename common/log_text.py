@@ -13,7 +13,7 @@ import logging
 import unicodedata
 
 #: Characters of a single value kept in a log line; the rest is summarized by its length.
-MAX_SHOWN = 200
+MAX_SHOWN = 400
 
 #: Unicode categories escaped: controls, format characters (bidi overrides, zero-width joiners),
 #: surrogates, private use, unassigned, and line/paragraph separators.

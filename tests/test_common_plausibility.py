@@ -90,16 +90,16 @@ def test_a_1_mb_utterance_and_a_million_percepts_are_refused():
 def test_shown_escapes_control_and_bidi_characters_and_truncates():
     assert shown("sim0\x00\u202eevil\n") == "sim0\\x00\\u202eevil\\x0a"
     long = shown("x" * 1_000_000)
-    assert len(long) < 250 and long.endswith("…(+999800 chars)")
+    assert len(long) < 450 and long.endswith("…(+999600 chars)")
     assert shown("sim0-007 ü") == "sim0-007 ü"
 
 
 def test_log_records_show_wire_text_escaped_and_numbers_unchanged():
     record = logging.LogRecord("t", logging.INFO, __file__, 1, "situation %s: %d objects in %.1f ms",
-                               ("a\u202e" + "b" * 500, 3, 2.25), None)
+                               ("a\u202e" + "b" * 900, 3, 2.25), None)
     EscapingFilter().filter(record)
     line = record.getMessage()
-    assert "\u202e" not in line and "\\u202e" in line and line.endswith(": 3 objects in 2.2 ms") and len(line) < 300
+    assert "\u202e" not in line and "\\u202e" in line and line.endswith(": 3 objects in 2.2 ms") and len(line) < 500
 
 
 def test_a_service_logs_numpy_warnings_as_one_line():
