@@ -150,6 +150,10 @@ class GroundingNode:
             except ContractError as exc:
                 self.log.error("dropped %s on %s: %s", cls.__name__, sample.key_expr, exc)
                 return
+            except Exception as exc:  # a decoder bug must still be one log line, not a traceback in Zenoh
+                self.log.error("dropped %s on %s: undecodable (%s: %s)", cls.__name__, sample.key_expr,
+                               type(exc).__name__, exc)
+                return
             try:
                 self.inbox.put_nowait(msg)
             except queue.Full:
