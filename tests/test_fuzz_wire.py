@@ -76,13 +76,17 @@ def mutated(draw, cls: type) -> dict:
         node, path = d, []
         while True:  # walk down to a random container
             keys = list(node) if isinstance(node, dict) else list(range(len(node))) if isinstance(node, list) else []
-            if not keys or draw(st.booleans()):
+            if not keys or draw(st.integers(0, 3)) == 0:
                 break
             k = draw(st.sampled_from(keys))
             if not isinstance(node[k], (dict, list)) or not node[k]:
                 break
             node, path = node[k], path + [k]
-        if isinstance(node, dict):
+        if isinstance(node, dict) and "dtype" in node and draw(st.booleans()):
+            part = draw(st.sampled_from(["dtype", "shape", "data"]))  # a packed array: break one part
+            node[part] = draw({"dtype": st.sampled_from(DTYPES), "shape": st.lists(st.integers(0, 400), max_size=3),
+                               "data": st.binary(max_size=2048)}[part] | arrays.map(lambda a: a[part]))
+        elif isinstance(node, dict):
             action = draw(st.sampled_from(["replace", "remove", "add", "array"]))
             key = draw(st.sampled_from(list(node))) if node else "x"
             if action == "remove":
@@ -108,7 +112,7 @@ def _check_decode(cls: type, payload: bytes) -> None:
     assert type(again) is cls
 
 
-FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(max_examples=60, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 
 
 @pytest.mark.parametrize("cls", list(VALID), ids=lambda c: c.__name__)
@@ -119,10 +123,44 @@ def test_decoders_refuse_mutated_messages_with_a_contract_error(cls, data):
 
 
 @pytest.mark.parametrize("cls", list(VALID), ids=lambda c: c.__name__)
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, derandomize=True)
 @given(raw=st.binary(max_size=512) | st.builds(packb, st.dictionaries(st.text(max_size=10), values, max_size=6)))
 def test_decoders_refuse_arbitrary_bytes_with_a_contract_error(cls, raw):
     _check_decode(cls, raw)
+
+
+def _array_paths(node, path=()):
+    """Paths to every packed array in a wire map."""
+    if isinstance(node, dict) and "dtype" in node:
+        yield path
+    elif isinstance(node, dict):
+        for k, v in node.items():
+            yield from _array_paths(v, path + (k,))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _array_paths(v, path + (i,))
+
+
+ARRAYS = [(cls, p) for cls, wire in VALID.items() for p in _array_paths(wire)]
+
+
+@FUZZ
+@given(target=st.sampled_from(ARRAYS), dtype=st.sampled_from(DTYPES) | st.text(max_size=8),
+       shape=st.none() | st.lists(st.integers(0, 400), max_size=3), data=st.none() | st.binary(max_size=2048))
+def test_decoders_refuse_any_dtype_shape_or_data_in_any_array(target, dtype, shape, data):
+    import copy
+
+    cls, path = target
+    wire = copy.deepcopy(VALID[cls])
+    node = wire
+    for k in path:
+        node = node[k]
+    node["dtype"] = dtype
+    if shape is not None:
+        node["shape"] = shape
+    if data is not None:
+        node["data"] = data
+    _check_decode(cls, packb(wire))
 
 
 def test_the_valid_messages_decode():
