@@ -111,15 +111,19 @@ def measure(code: Path) -> dict:
         block = zenoh.CongestionControl.BLOCK
         try:
             time.sleep(2.0)
-            clusters = [packb({"situation": f"big-{i}", "revision": i + 1, "percepts": ["shape:1"] * 1_000_000})
-                        for i in range(20)]
-            out["grounding: 20 percepts/clusters of 1M percepts"] = batch(
-                g, lambda: [s.put(K.clusters, c, congestion_control=block) for c in clusters])
+            percepts = ["shape:1"] * 1_000_000
+            for rep in (1, 2):  # twice: bounded means the second batch adds little or nothing
+                # new situations each time, which no utterance ever joins
+                clusters = [packb({"situation": f"big-{rep}-{i}", "revision": 20 * rep + i, "percepts": percepts})
+                            for i in range(20)]
+                out[f"grounding: 20 percepts/clusters of 1M percepts (#{rep})"] = batch(
+                    g, lambda: [s.put(K.clusters, c, congestion_control=block) for c in clusters])
             del clusters
             text = "word " * 200_000
-            out["grounding: 200 utterances of 1 MB"] = batch(
-                g, lambda: [s.put(K.utterance, packb({"situation": f"u-{i}", "text": text}), congestion_control=block)
-                               for i in range(200)])
+            for rep in (1, 2):
+                out[f"grounding: 200 utterances of 1 MB (#{rep})"] = batch(
+                    g, lambda: [s.put(K.utterance, packb({"situation": f"u-{rep}-{i}", "text": text}),
+                                      congestion_control=block) for i in range(200)])
             rng = np.random.default_rng(0)
             huge = encode(PointCloud("huge", rng.uniform(-2, 2, (4_370_000, 3)).astype(np.float32), width=4_370_000))
             real = encode(Scenario(0)[0].cloud_message())

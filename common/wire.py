@@ -21,6 +21,10 @@ JSON = "application/json"
 #: Default upper bound for one payload. A 640x480 cloud with colours is ~4.6 MB; 32 MiB leaves
 #: room for larger sensors while refusing a runaway producer before msgpack allocates for it.
 DEFAULT_MAX_BYTES = 32 * 1024 * 1024
+#: Longest list msgpack may build while decoding. No message has a longer one (a situation has at
+#: most 10 000 percepts), and refusing it inside msgpack costs nothing, whereas a payload of a
+#: million short strings would first become a million Python objects and only then be refused.
+MAX_LIST_LEN = 100_000
 
 
 class ContractError(ValueError):
@@ -137,6 +141,8 @@ _MSGPACK_REASONS = {
 def _msgpack_reason(exc: Exception) -> str:
     name = type(exc).__name__
     text = str(exc).strip()
+    if "exceeds max_array_len" in text:
+        return f"a list of {text.split()[0]} entries, more than the {MAX_LIST_LEN} any message has"
     if not text or name in ("StackError", "FormatError"):
         text = _MSGPACK_REASONS.get(name, "undecodable") + (f" ({text})" if text else "")
     return f"{name}: {text}"
@@ -148,7 +154,7 @@ def unpackb(payload: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_MA
     if n > max_bytes:
         raise ContractError("payload", f"{n} bytes exceeds the limit of {max_bytes}")
     try:
-        d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=False)
+        d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=False, max_array_len=MAX_LIST_LEN)
     except Exception as exc:  # msgpack raises several unrelated types for garbage
         raise ContractError("payload", f"not valid msgpack: {_msgpack_reason(exc)}") from exc
     if not isinstance(d, dict):

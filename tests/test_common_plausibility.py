@@ -84,7 +84,9 @@ def test_msgpack_errors_without_a_message_get_one(payload, word):
 
 def test_a_1_mb_utterance_and_a_million_percepts_are_refused():
     _refused(Utterance, {"situation": "s", "text": "red " * 250_000}, "text")
-    _refused(PerceptClusters, {"situation": "s", "revision": 1, "percepts": ["shape:1"] * 1_000_000}, "percepts")
+    _refused(PerceptClusters, {"situation": "s", "revision": 1, "percepts": ["shape:1"] * 20_000}, "percepts")
+    assert "more than the 100000" in _refused(
+        PerceptClusters, {"situation": "s", "revision": 1, "percepts": ["shape:1"] * 1_000_000}, "payload")
 
 
 def test_shown_escapes_control_and_bidi_characters_and_truncates():
