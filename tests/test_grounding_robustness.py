@@ -93,7 +93,7 @@ def grounding(start_service, zsession, tmp_path):
 def test_a_forged_revision_does_not_make_genuine_relabels_stale(grounding, zsession):
     svc, state = grounding
     zsession.put(K.clusters, encode(PerceptClusters("s0", 10**9, ["shape:7", "color:7", "action:7"])))
-    assert wait_for(lambda: "revision 1000000000" in svc.log(), 10), svc.log()
+    time.sleep(1.0)
     # the genuine clustering run 4 relabels s0
     zsession.put(K.utterance, encode(Utterance("s3", "push the red box")))
     zsession.put(K.clusters, encode(PerceptClusters("s3", 4, ["shape:1", "color:0", "action:1"],
@@ -101,6 +101,7 @@ def test_a_forged_revision_does_not_make_genuine_relabels_stale(grounding, zsess
     assert _learned(zsession, 4), svc.log()
     assert wait_for(lambda: any(r.get("revision") == 4 for r in _records(state, "s0")), 10), _records(state, "s0")
     assert all(r.get("revision") != 10**9 for r in _records(state, "s0"))
+    assert "revision 1000000000 is more than 100000 ahead" in svc.log()
 
 
 def test_two_utterances_before_the_join_the_first_is_learned(grounding, zsession):
