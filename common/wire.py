@@ -21,6 +21,10 @@ JSON = "application/json"
 #: Default upper bound for one payload. A 640x480 cloud with colours is ~4.6 MB; 32 MiB leaves
 #: room for larger sensors while refusing a runaway producer before msgpack allocates for it.
 DEFAULT_MAX_BYTES = 32 * 1024 * 1024
+#: Longest list msgpack may build while decoding. No message has a longer one (a situation has at
+#: most 10 000 percepts), and refusing it inside msgpack costs nothing, whereas a payload of a
+#: million short strings would first become a million Python objects and only then be refused.
+MAX_LIST_LEN = 100_000
 
 
 class ContractError(ValueError):
@@ -86,9 +90,9 @@ def unpack_array(
         raise ContractError(field, "dtype must be a numpy dtype string such as '<f4'")
     try:
         dt = np.dtype(dt_str)
-    except TypeError as exc:
+    except (TypeError, ValueError, SyntaxError) as exc:  # numpy parses dtype strings with all three
         raise ContractError(field, f"unknown dtype {dt_str!r}") from exc
-    if dt.kind not in "biuf":
+    if dt.shape or dt.kind not in "biuf":
         raise ContractError(field, f"dtype {dt_str!r} is not numeric")
     if dt.byteorder == ">":
         raise ContractError(field, f"dtype {dt_str!r} is big endian; the contract is little endian")
@@ -125,15 +129,34 @@ def packb(d: dict) -> bytes:
     return msgpack.packb(d, use_bin_type=True, default=_default)
 
 
+#: What msgpack's exceptions that carry no message mean.
+_MSGPACK_REASONS = {
+    "StackError": "nested deeper than msgpack's limit",
+    "FormatError": "a byte that starts no msgpack value",
+    "ExtraData": "bytes after the first value",
+    "OutOfData": "truncated",
+}
+
+
+def _msgpack_reason(exc: Exception) -> str:
+    name = type(exc).__name__
+    text = str(exc).strip()
+    if "exceeds max_array_len" in text:
+        return f"a list of {text.split()[0]} entries, more than the {MAX_LIST_LEN} any message has"
+    if not text or name in ("StackError", "FormatError"):
+        text = _MSGPACK_REASONS.get(name, "undecodable") + (f" ({text})" if text else "")
+    return f"{name}: {text}"
+
+
 def unpackb(payload: bytes | bytearray | memoryview, max_bytes: int = DEFAULT_MAX_BYTES) -> dict:
     """Decode a msgpack map, refusing oversize payloads and anything that is not a map with string keys."""
     n = len(payload)
     if n > max_bytes:
         raise ContractError("payload", f"{n} bytes exceeds the limit of {max_bytes}")
     try:
-        d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=False)
+        d = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=False, max_array_len=MAX_LIST_LEN)
     except Exception as exc:  # msgpack raises several unrelated types for garbage
-        raise ContractError("payload", f"not valid msgpack ({type(exc).__name__}: {exc})") from exc
+        raise ContractError("payload", f"not valid msgpack: {_msgpack_reason(exc)}") from exc
     if not isinstance(d, dict):
         raise ContractError("payload", f"must be a msgpack map, got {type(d).__name__}")
     if not all(isinstance(k, str) for k in d):

@@ -22,7 +22,7 @@ baseline). After every update the clusters are matched to the previous IDs
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np

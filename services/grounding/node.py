@@ -17,8 +17,8 @@ import logging
 import queue
 import threading
 import time
-from collections import OrderedDict
-from dataclasses import dataclass, field, replace
+import re
+from dataclasses import replace
 from urllib.parse import unquote
 
 import zenoh
@@ -30,10 +30,20 @@ from common.messages import PerceptClusters, Utterance, decode
 from common.wire import JSON, MSGPACK, ContractError, dumps_json, packb, unpackb
 from services.grounding.answers import Answers
 from services.grounding.engine import CrossSituationalLearner
+from services.grounding.join import HalfJoin, Slot
 from services.grounding.pooled import PooledLearner
 from services.grounding.store import GroundingStore
 
 _STOP = object()
+
+#: Characters of an instruction ``interpret`` grounds at most; a spoken instruction is a sentence,
+#: and the learner's lock is held while it is grounded.
+MAX_INTERPRET_CHARS = 10_000
+#: How far ahead of the highest revision seen a PerceptClusters' revision may be. Clustering counts
+#: one revision per situation it clusters, so a genuine jump is the number of situations clustered
+#: while grounding was away; a forged ``revision: 10**9`` would make every genuine relabel of its
+#: situation after it look stale.
+MAX_REVISION_JUMP = 100_000
 
 
 def apply_record(learner: CrossSituationalLearner, record: dict, revisions: dict[str, int]) -> None:
@@ -47,24 +57,36 @@ def apply_record(learner: CrossSituationalLearner, record: dict, revisions: dict
         raise ValueError(f"unknown log record {record['op']!r}")
 
 
-@dataclass
-class _Pending:
-    since: float
-    utterance: Utterance | None = None
-    clusters: PerceptClusters | None = None
-    warned: bool = field(default=False)
-
-
 class QueryError(Exception):
     """A query that cannot be answered; its message goes back in ``reply_err``."""
 
 
+_BAD_ESCAPE = re.compile(r"%(?![0-9A-Fa-f]{2})")
+
+
 def parse_parameters(query_params: str) -> dict[str, str]:
-    """``a=1;b=x%20y`` -> ``{"a": "1", "b": "x y"}`` (values percent-decoded)."""
-    out = {}
+    """``a=1;b=x%20y`` -> ``{"a": "1", "b": "x y"}`` (values percent-decoded), strictly.
+
+    Raises
+    ------
+    QueryError
+        A parameter given twice, a ``&`` (Zenoh separates parameters with ``;``, so ``&`` would end
+        up inside a value), a malformed percent escape or one that is not UTF-8.
+    """
+    out: dict[str, str] = {}
     for part in filter(None, query_params.split(";")):
+        if "&" in part:
+            raise QueryError(f"{part!r}: separate parameters with ';', not '&' (a literal '&' is %26)")
+        if _BAD_ESCAPE.search(part):
+            raise QueryError(f"{part!r}: '%' must start a two-digit hex escape such as %20")
         k, _, v = part.partition("=")
-        out[unquote(k)] = unquote(v)
+        try:
+            k, v = unquote(k, errors="strict"), unquote(v, errors="strict")
+        except UnicodeDecodeError:
+            raise QueryError(f"{part!r}: percent escapes are not UTF-8") from None
+        if k in out:
+            raise QueryError(f"parameter {k!r} given more than once")
+        out[k] = v
     return out
 
 
@@ -91,6 +113,8 @@ class GroundingNode:
     ----------
     max_pending : int
         Situations waiting for their other half; the oldest is dropped, with a warning, beyond it.
+    max_pending_bytes : int
+        Bytes the waiting halves may hold; the oldest situation is dropped, with a warning, beyond.
     pending_timeout : float
         Seconds a half-joined situation waits before it is dropped with a warning.
     namespaces : common.namespaces.Namespaces, optional
@@ -99,10 +123,10 @@ class GroundingNode:
 
     def __init__(self, session: zenoh.Session, keys: Keys, store: GroundingStore, log: logging.Logger,
                  mode: str = "refined", max_pending: int = 1000, pending_timeout: float = 300.0,
-                 namespaces: fleet.Namespaces | None = None):
+                 max_pending_bytes: int = 16 * 1024 * 1024, namespaces: fleet.Namespaces | None = None):
         self.session, self.keys, self.store, self.log = session, keys, store, log
         self.namespaces = namespaces
-        self.max_pending, self.pending_timeout = max_pending, pending_timeout
+        self.join = HalfJoin(max_pending, max_pending_bytes, pending_timeout)
         # situation -> revision of the clustering run its applied percepts came from. Older
         # messages (a publisher cache replaying history after a restart) are then ignored, so the
         # subscriptions can take history and a restart misses no relabel.
@@ -118,7 +142,7 @@ class GroundingNode:
 
         self.learner = store.recover(from_snapshot, lambda learner, rec: apply_record(learner, rec, self.revisions))
         self.lock = threading.Lock()
-        self.pending: OrderedDict[str, _Pending] = OrderedDict()
+        self.max_revision = max(self.revisions.values(), default=-1)
         # lexicon -> its current Answers: None the pooled (or only) learner, a namespace its own
         self.answers: dict[str | None, Answers] = {}
         self._empty = Answers(CrossSituationalLearner(mode=mode).view())  # a robot with nothing learned yet
@@ -160,6 +184,10 @@ class GroundingNode:
             except (ContractError, ValueError) as exc:
                 self.log.error("dropped %s on %s: %s", cls.__name__, sample.key_expr, exc)
                 return
+            except Exception as exc:  # a decoder bug must still be one log line, not a traceback in Zenoh
+                self.log.error("dropped %s on %s: undecodable (%s: %s)", cls.__name__, sample.key_expr,
+                               type(exc).__name__, exc)
+                return
             try:
                 self.inbox.put_nowait(msg)
             except queue.Full:
@@ -186,47 +214,58 @@ class GroundingNode:
     def _known(self, situation: str) -> bool:
         return situation in self.learner
 
-    def _slot(self, situation: str) -> _Pending:
-        slot = self.pending.get(situation)
-        if slot is None:
-            slot = self.pending[situation] = _Pending(since=time.monotonic())
-            while len(self.pending) > self.max_pending:
-                old, _ = self.pending.popitem(last=False)
-                self.log.warning("too many half-joined situations (> %d); dropped %s", self.max_pending, old)
-        return slot
+    def _bound_pending(self) -> None:
+        for situation, slot in self.join.over_budget():
+            self.log.warning("too many half-joined situations (> %d or > %d bytes); dropped %s, which waited "
+                             "for its %s", self.join.max_count, self.join.max_bytes, situation, slot.missing)
 
     def _take_utterance(self, u: Utterance) -> None:
         if self._known(u.situation):
             self.log.debug("repeat utterance for %s ignored", u.situation)
             return
-        slot = self._slot(u.situation)
-        slot.utterance = u
+        slot, taken = self.join.add_utterance(u, time.monotonic())
+        if not taken:
+            if slot.utterance.text != u.text or slot.utterance.tokens != u.tokens:
+                self.log.warning("situation %s: a second, different utterance %r before the join ignored; "
+                                 "the first one, %r, stands", u.situation, u.text, slot.utterance.text)
+            return
         self._try_join(u.situation, slot)
+        self._bound_pending()
+
+    def _trusted_revision(self, c: PerceptClusters) -> bool:
+        """False (logged) for a revision implausibly far ahead of the highest one seen."""
+        if self.max_revision >= 0 and c.revision > self.max_revision + MAX_REVISION_JUMP:
+            self.log.error("PerceptClusters of %s refused: revision %d is more than %d ahead of the last seen (%d); "
+                           "only the clustering service publishes percepts/clusters", c.situation, c.revision,
+                           MAX_REVISION_JUMP, self.max_revision)
+            return False
+        self.max_revision = max(self.max_revision, c.revision)
+        return True
 
     def _take_clusters(self, c: PerceptClusters) -> None:
+        if not self._trusted_revision(c):
+            return
         for situation, percepts in c.relabeled.items():
-            pending = self.pending.get(situation)
+            pending = self.join.get(situation)
             if self._known(situation):
                 self._relabel(situation, percepts, c.revision)
             elif pending is not None and pending.clusters is not None:
-                if c.revision > pending.clusters.revision:
-                    pending.clusters = PerceptClusters(situation, c.revision, list(percepts))
+                self.join.update_clusters(pending, PerceptClusters(situation, c.revision, list(percepts)))
             else:
                 self.log.warning("relabel of unknown situation %s skipped", situation)
         if self._known(c.situation):
             self._relabel(c.situation, c.percepts, c.revision)
         else:
-            slot = self._slot(c.situation)
-            if slot.clusters is None or c.revision >= slot.clusters.revision:
-                slot.clusters = c
+            slot, _ = self.join.add_clusters(c, time.monotonic())
             self._try_join(c.situation, slot)
+            self._bound_pending()
         if c.relabeled:
             self._publish(c.situation)
 
-    def _try_join(self, situation: str, slot: _Pending) -> None:
-        if slot.utterance is None or slot.clusters is None:
+    def _try_join(self, situation: str, slot: Slot) -> None:
+        if slot.utterance is None or slot.clusters is None or situation not in self.join:
             return
-        del self.pending[situation]
+        self.join.pop(situation)
         u, c = slot.utterance, slot.clusters
         with self.lock:
             learned = self.learner.partial_fit(situation, c.percepts, text=u.text, tokens=u.tokens)
@@ -279,14 +318,9 @@ class GroundingNode:
         return answers.get(("mappings", ()), lambda: packb(answers.mappings))
 
     def _expire(self) -> None:
-        now = time.monotonic()
-        while self.pending:
-            situation, slot = next(iter(self.pending.items()))
-            if now - slot.since < self.pending_timeout:
-                return
-            del self.pending[situation]
-            missing = "percept clusters" if slot.clusters is None else "utterance"
-            self.log.warning("situation %s expired after %.0f s without its %s", situation, self.pending_timeout, missing)
+        for situation, slot in self.join.expired(time.monotonic()):
+            self.log.warning("situation %s expired after %.0f s without its %s", situation, self.join.timeout,
+                             slot.missing)
 
     # -- queries ---------------------------------------------------------------------------------
 
@@ -353,6 +387,8 @@ class GroundingNode:
                     text = raw.decode("utf-8", errors="strict")
             if not isinstance(text, str) or not text.strip():
                 raise QueryError("give the instruction as text=<instruction> (or as the query payload)")
+            if len(text) > MAX_INTERPRET_CHARS:
+                raise QueryError(f"text of {len(text)} characters; an instruction has at most {MAX_INTERPRET_CHARS}")
             answers = self._answers_of(query, "grounding/interpret")
             self._reply(query, params, answers, ("interpret", text), lambda: answers.view.interpret(text=text))
         except (QueryError, UnicodeDecodeError) as exc:
