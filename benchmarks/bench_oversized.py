@@ -34,7 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from common.keys import Keys  # noqa: E402
-from common.messages import PointCloud, Utterance, encode  # noqa: E402
+from common.messages import PointCloud, encode  # noqa: E402
 from common.wire import packb  # noqa: E402
 from common.zenoh_config import build_config  # noqa: E402
 
