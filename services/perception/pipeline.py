@@ -18,8 +18,8 @@ import numpy as np
 from services.perception.color import N_BINS as COLOR_BINS
 from services.perception.color import color_histogram
 from services.perception.plane import PlaneConfig, PlaneTracker, find_walls, signed_distance
-from services.perception.segmentation import (SegmentationConfig, segment_organized,
-                                              segment_unorganized, size_filter)
+from services.perception.segmentation import (SegmentationConfig, within_limits, grid_members,
+                                              segment_grid, segment_unorganized, size_filter, sized_blobs)
 from services.perception.table_size import table_size
 from services.perception.vfh import VFH_SIZE, compute_vfh
 
@@ -140,8 +140,9 @@ class PerceptionPipeline:
             if colors.shape != (n, 3):
                 raise ValueError(f"colors must be ({n}, 3), got {colors.shape}")
         viewpoint = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+        if height > 1:
+            return self._process_organized(points, colors, width, height, viewpoint)
         cfg = self.config
-
         valid = np.isfinite(points[:, 0]) & np.isfinite(points[:, 1]) & np.isfinite(points[:, 2])
         valid_idx = np.flatnonzero(valid)
         if len(valid_idx) < cfg.plane.min_points * max(1, cfg.plane_subsample):
@@ -151,27 +152,56 @@ class PerceptionPipeline:
         plane, _ = self.tracker.update(subsample, viewpoint)
         if plane is None:
             return FrameResult(None, [])
-
         with np.errstate(invalid="ignore"):
             candidate = (signed_distance(points, plane) > cfg.segmentation.min_height) & valid
-
-        organized = height > 1
-        if organized:
-            labels, normals, sampled = segment_organized(points, candidate, width, height, viewpoint,
-                                                         cfg.segmentation, colors, plane)
-        else:
-            labels, normals, sampled = segment_unorganized(points, candidate, viewpoint, cfg.segmentation)
-        if organized:
-            # Walls first, so that an object merged with a wall piece keeps its own points; then
-            # the size limits (a whole wall would fail them anyway, a cropped one may not).
-            unbounded = replace(cfg.segmentation, max_points=np.iinfo(np.int64).max, max_size=np.inf)
-            blobs = self._remove_walls(points, size_filter(points, labels, unbounded), width, height, plane)
-            labels = np.full(n, -1, dtype=np.int64)
-            for k, members in enumerate(blobs):
-                labels[members] = k
+        labels, normals, sampled = segment_unorganized(points, candidate, viewpoint, cfg.segmentation)
+        grid_index = np.flatnonzero(sampled)
+        lookup = np.full(n, -1, dtype=np.int64)
+        lookup[grid_index] = np.arange(len(grid_index))
         blobs = size_filter(points, labels, cfg.segmentation)
+        objects = [self._describe(points, colors, normals[grid_index], lookup, members, viewpoint, plane)
+                   for members in blobs]
+        return FrameResult(plane, objects, self.tracker.tracked)
 
-        objects = [self._describe(points, colors, normals, sampled, members, viewpoint, plane)
+    def _process_organized(self, points, colors, width, height, viewpoint) -> FrameResult:
+        """:meth:`process` of an organized cloud: the table and the segmentation on the grid.
+
+        The table is searched on the valid grid points (every ``stride``-th row and column: a
+        quarter of the points at stride 2, the organized counterpart of ``plane_subsample``), and
+        only the pixels of the labelled grid cells are looked at in full resolution.
+        """
+        cfg = self.config
+        s = max(1, int(cfg.segmentation.stride))
+        grid = np.ascontiguousarray(points.reshape(height, width, 3)[::s, ::s])
+        gx, gy, gz = grid[..., 0], grid[..., 1], grid[..., 2]
+        valid = np.isfinite(gx) & np.isfinite(gy) & np.isfinite(gz)
+        if np.count_nonzero(valid) < cfg.plane.min_points:
+            self.tracker.reset()
+            return FrameResult(None, [])
+        plane, _ = self.tracker.update_columns(gx[valid], gy[valid], gz[valid], viewpoint)
+        if plane is None:
+            return FrameResult(None, [])
+        heights = signed_distance(grid, plane)
+        with np.errstate(invalid="ignore"):
+            candidate = heights > cfg.segmentation.min_height
+        grid_colors = None if colors is None else colors.reshape(height, width, 3)[::s, ::s]
+        grid_labels, normals = segment_grid(grid, candidate, viewpoint, cfg.segmentation, grid_colors, heights)
+        index, label = grid_members(points, width, height, grid, grid_labels, plane, cfg.segmentation)
+        # Walls first, so that an object merged with a wall piece keeps its own points; then
+        # the size limits (a whole wall would fail them anyway, a cropped one may not).
+        unbounded = replace(cfg.segmentation, max_points=np.iinfo(np.int64).max, max_size=np.inf)
+        blobs = self._remove_walls(points, sized_blobs(points, index, label, unbounded), width, height, plane)
+        blobs = within_limits(points, blobs, cfg.segmentation)
+        # Grid pixel of each point of the cloud that is one (pixel row and column multiples of s).
+        gw = grid.shape[1]
+        flat_normals = normals.reshape(-1, 3)
+
+        def grid_cell(members):
+            r, c = np.divmod(members, width)
+            on = (r % s == 0) & (c % s == 0)
+            return on, (r[on] // s) * gw + c[on] // s
+
+        objects = [self._describe_organized(points, colors, flat_normals, grid_cell, members, viewpoint, plane)
                    for members in blobs]
         return FrameResult(plane, objects, self.tracker.tracked)
 
@@ -189,20 +219,30 @@ class PerceptionPipeline:
             kept.append(members)
         return kept
 
-    def _describe(self, points, colors, normals, sampled, members, viewpoint, plane) -> DetectedObject:
+    def _describe(self, points, colors, grid_normals, lookup, members, viewpoint, plane) -> DetectedObject:
+        """Descriptors of one unorganized object; ``lookup`` maps a point to its row of ``grid_normals``."""
+        row = lookup[members]
+        on = row >= 0
+        return self._descriptors(points, colors, members, members[on], grid_normals[row[on]], viewpoint, plane)
+
+    def _describe_organized(self, points, colors, grid_normals, grid_cell, members, viewpoint, plane):
+        on, cell = grid_cell(members)
+        return self._descriptors(points, colors, members, members[on], grid_normals[cell], viewpoint, plane)
+
+    def _descriptors(self, points, colors, members, on_grid, normals, viewpoint, plane) -> DetectedObject:
+        """The object of ``members`` (point indices); ``on_grid`` its grid points, ``normals`` theirs."""
         p = np.take(points, members, axis=0).T.copy()  # (3, n): fast reductions per coordinate
-        grid_members = members[sampled[members]]
-        ok = np.isfinite(normals[grid_members]).all(axis=1)
-        grid_members = grid_members[ok]
+        ok = np.isfinite(normals).all(axis=1)
+        grid_members, grid_normals = on_grid[ok], normals[ok]
         stride = max(1, len(grid_members) // self.config.vfh_max_points)
-        grid_members = grid_members[::stride]
+        grid_members, grid_normals = grid_members[::stride], grid_normals[::stride]
         if len(grid_members) >= 3:
-            shape = compute_vfh(points[grid_members], normals[grid_members], viewpoint).astype(np.float32)
+            shape = compute_vfh(points[grid_members], grid_normals, viewpoint).astype(np.float32)
         else:
             shape = np.zeros(VFH_SIZE, dtype=np.float32)
         # The colour and the size of the grid points are those of the object (a quarter of the
         # points at stride 2, the same distribution and outline; the hull is four times cheaper).
-        colored = members[sampled[members]] if sampled[members].sum() >= 50 else members
+        colored = on_grid if len(on_grid) >= 50 else members
         color = color_histogram(colors[colored]) if colors is not None else np.zeros(COLOR_BINS, np.float32)
         return DetectedObject(indices=members, centroid=p.mean(axis=1, dtype=np.float64),
                               extent=table_size(points[colored], plane),

@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 
 @dataclass
@@ -52,7 +51,7 @@ class PlaneConfig:
 
     distance: float = 0.01
     ransac_iterations: int = 200
-    ransac_sample: int = 5000
+    ransac_sample: int = 1000
     min_points: int = 500
     track_keep: float = 0.7
     wall_angle_deg: float = 10.0
@@ -81,44 +80,95 @@ def signed_distance(points: np.ndarray, plane: np.ndarray) -> np.ndarray:
 
 
 def fit_plane_lsq(points: np.ndarray) -> np.ndarray:
-    """Least-squares plane through ``points`` [N,3] (total least squares via SVD).
+    """Least-squares plane through ``points`` [N,3] (total least squares).
 
     Returns
     -------
     plane : ndarray of shape (4,)
         ``[a, b, c, d]`` with unit normal, ``a x + b y + c z + d = 0``.
     """
-    points = np.asarray(points, dtype=np.float64)
-    centroid = points.mean(axis=0)
-    centred = points - centroid
+    points = np.asarray(points)
+    return _fit_plane_columns(*(points[:, i] for i in range(3)))
+
+
+def _fit_plane_columns(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """:func:`fit_plane_lsq` of the points with coordinates ``x``, ``y``, ``z`` (each (N,)).
+
+    Column arithmetic in float64: numpy reduces a contiguous (N,) column many times faster than
+    the axis of length 3 of an (N, 3) array, and the sums are numpy's own (pairwise, one thread),
+    so the plane is the same bits whatever BLAS threads the process has.
+    """
+    x, y, z = (np.asarray(c, dtype=np.float64) for c in (x, y, z))
+    centroid = np.array([x.mean(), y.mean(), z.mean()])
+    x, y, z = x - centroid[0], y - centroid[1], z - centroid[2]
+    xy, xz, yz = (x * y).sum(), (x * z).sum(), (y * z).sum()
+    scatter = np.array([[(x * x).sum(), xy, xz], [xy, (y * y).sum(), yz], [xz, yz, (z * z).sum()]])
     # The eigenvector of the smallest eigenvalue of the scatter matrix is the normal of the best
     # plane (same as the SVD of the centred points, at a fraction of the cost for large N).
-    _, vectors = np.linalg.eigh(centred.T @ centred)
+    _, vectors = np.linalg.eigh(scatter)
     normal = vectors[:, 0]
     return np.array([*normal, -normal @ centroid])
 
 
+def _columns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The x, y, z columns of ``points`` [N,3] as contiguous float32 arrays."""
+    cols = np.ascontiguousarray(np.asarray(points, dtype=np.float32).T)
+    return cols[0], cols[1], cols[2]
+
+
+def _column_distance(x, y, z, plane) -> np.ndarray:
+    a, b, c, d = (np.float32(v) for v in plane)
+    return x * a + y * b + z * c + d
+
+
 def ransac_plane(points: np.ndarray, distance: float, iterations: int, sample: int,
                  rng: np.random.Generator) -> np.ndarray | None:
-    """Full RANSAC search (Open3D) on a random subsample of ``points`` [N,3]; None if too few."""
-    if len(points) < 3:
+    """RANSAC plane hypothesis on a random subsample of ``points`` [N,3]; None if too few.
+
+    ``iterations`` planes through three random points of a subsample of ``sample`` points are
+    scored by their inliers within ``distance`` in that subsample; the best one (the first of
+    equals) is returned, to be refit by least squares on all the points (:class:`PlaneTracker`).
+    Every draw comes from ``rng`` and the arithmetic is elementwise numpy, so the same points and
+    generator give the same plane in every process.
+
+    Returns
+    -------
+    plane : ndarray of shape (4,) or None
+        ``[a, b, c, d]``, unit normal.
+    """
+    return _ransac_columns(*_columns(points), distance, iterations, sample, rng)
+
+
+def _ransac_columns(x, y, z, distance: float, iterations: int, sample: int, rng: np.random.Generator):
+    """:func:`ransac_plane` of the points with coordinates ``x``, ``y``, ``z`` (each (N,))."""
+    if len(x) < 3:
         return None
-    if len(points) > sample:
-        points = points[rng.choice(len(points), sample, replace=False)]
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
-    # Open3D draws its RANSAC samples from its own generator, seeded per process: seeding it from
-    # ours makes a frame's plane, and so its objects, the same in every process (a restarted
-    # service, the offline experiment and the live stack agree bit for bit).
-    o3d.utility.random.seed(int(rng.integers(2**31)))
-    # probability=1.0: every one of the ``iterations`` hypotheses is tried. Below 1, Open3D ends
-    # its parallel loop early, at a point that is not reproducible: the same seed and points gave
-    # two different planes in 3 and 9 of 40 calls (measured, also with OMP_NUM_THREADS=1), and
-    # so slightly different object sizes in two processes (issue 8). With 1.0: 80 of 80 the same.
-    plane, inliers = cloud.segment_plane(distance_threshold=distance, ransac_n=3,
-                                         num_iterations=iterations, probability=1.0)
-    if len(inliers) < 3:
+    if len(x) > sample:
+        pick = rng.choice(len(x), sample, replace=False)
+        x, y, z = x[pick], y[pick], z[pick]
+    p = np.stack([x, y, z], axis=1).astype(np.float64)
+    a, b, c = (p[i] for i in rng.integers(0, len(p), size=(3, iterations)))
+    normal = np.cross(b - a, c - a)
+    length = np.sqrt((normal * normal).sum(axis=1))
+    ok = length > 1e-12  # three collinear (or repeated) points make no plane
+    if not ok.any():
         return None
-    return np.asarray(plane, dtype=np.float64)
+    normal[ok] /= length[ok, None]
+    offset = -(normal * a).sum(axis=1)
+    # All hypotheses against all subsample points at once: (iterations, sample) in float32.
+    x, y, z = (np.asarray(v, dtype=np.float32) for v in (x, y, z))
+    nf, of = normal.astype(np.float32), offset.astype(np.float32)
+    d = np.multiply(nf[:, 0:1], x)
+    d += nf[:, 1:2] * y
+    d += nf[:, 2:3] * z
+    d += of[:, None]
+    np.abs(d, out=d)
+    counts = np.count_nonzero(d < np.float32(distance), axis=1)
+    counts[~ok] = -1
+    best = int(np.argmax(counts))
+    if counts[best] < 3:
+        return None
+    return np.array([*normal[best], offset[best]])
 
 
 class PlaneTracker:
@@ -148,15 +198,18 @@ class PlaneTracker:
         self.plane = None
         self._reference_inliers = 0
 
-    def _refine(self, points: np.ndarray, plane: np.ndarray, viewpoint: np.ndarray, rounds: int = 2):
-        """Refit ``plane`` on its inliers ``rounds`` times; returns (plane, inlier mask) or (None, None)."""
+    def _refine(self, columns, plane: np.ndarray, viewpoint: np.ndarray, rounds: int = 2):
+        """Refit ``plane`` on its inliers ``rounds`` times; returns (plane, inlier mask) or (None, None).
+
+        ``columns`` are the points' x, y, z (:func:`_columns`).
+        """
         cfg = self.config
         for _ in range(rounds):
-            inliers = np.abs(signed_distance(points, plane)) < cfg.distance
-            if inliers.sum() < cfg.min_points:
+            inliers = np.abs(_column_distance(*columns, plane)) < cfg.distance
+            if np.count_nonzero(inliers) < cfg.min_points:
                 return None, None
-            plane = _orient(fit_plane_lsq(points[inliers]), viewpoint)
-        inliers = np.abs(signed_distance(points, plane)) < cfg.distance
+            plane = _orient(_fit_plane_columns(*(c[inliers] for c in columns)), viewpoint)
+        inliers = np.abs(_column_distance(*columns, plane)) < cfg.distance
         return plane, inliers
 
     def update(self, points: np.ndarray, viewpoint=(0.0, 0.0, 0.0)):
@@ -177,25 +230,28 @@ class PlaneTracker:
             reset.
         inliers : ndarray of bool, shape (N,) or None
         """
+        return self.update_columns(*_columns(points), viewpoint)
+
+    def update_columns(self, x: np.ndarray, y: np.ndarray, z: np.ndarray, viewpoint=(0.0, 0.0, 0.0)):
+        """:meth:`update` with the points given as their coordinates ``x``, ``y``, ``z`` (each (N,))."""
         cfg = self.config
         viewpoint = np.asarray(viewpoint, dtype=np.float64)
-        points = np.asarray(points, dtype=np.float32)
+        columns = tuple(np.ascontiguousarray(c, dtype=np.float32) for c in (x, y, z))
         if self.plane is not None:
-            plane, inliers = self._refine(points, self.plane, viewpoint, rounds=1)
-            if plane is not None and inliers.sum() >= cfg.track_keep * self._reference_inliers:
+            plane, inliers = self._refine(columns, self.plane, viewpoint, rounds=1)
+            if plane is not None and np.count_nonzero(inliers) >= cfg.track_keep * self._reference_inliers:
                 self.plane, self.tracked = plane, True
                 return plane, inliers
         self.tracked = False
-        hypothesis = ransac_plane(points, cfg.distance, cfg.ransac_iterations, cfg.ransac_sample,
-                                  self._rng)
+        hypothesis = _ransac_columns(*columns, cfg.distance, cfg.ransac_iterations, cfg.ransac_sample, self._rng)
         plane, inliers = (None, None)
         if hypothesis is not None:
-            plane, inliers = self._refine(points, _orient(hypothesis, viewpoint), viewpoint)
+            plane, inliers = self._refine(columns, _orient(hypothesis, viewpoint), viewpoint)
         if plane is None:
             self.reset()
             return None, None
         self.plane = plane
-        self._reference_inliers = int(inliers.sum())
+        self._reference_inliers = int(np.count_nonzero(inliers))
         return plane, inliers
 
 

@@ -410,94 +410,116 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     return lut[labels]
 
 
-def segment_organized(points: np.ndarray, candidate: np.ndarray, width: int, height: int,
-                      viewpoint, config: SegmentationConfig, colors: np.ndarray | None = None,
-                      plane: np.ndarray | None = None):
-    """Segment the candidate (above-table) points of an organized cloud.
+def segment_grid(grid: np.ndarray, candidate: np.ndarray, viewpoint, config: SegmentationConfig,
+                 colors: np.ndarray | None = None, heights: np.ndarray | None = None):
+    """Segment the candidate (above-table) pixels of an organized cloud's grid.
+
+    Parameters
+    ----------
+    grid : ndarray of float32, shape (gh, gw, 3), metres
+        The cloud's points at every ``config.stride``-th row and column, NaN where invalid.
+    candidate : ndarray of bool, shape (gh, gw)
+        Grid pixels that may belong to objects (valid, above the table).
+    viewpoint : array-like of shape (3,)
+    config : SegmentationConfig
+    colors : ndarray of uint8, shape (gh, gw, 3), or None
+        RGB of the grid pixels; when given, touching blobs of the same colour are joined.
+    heights : ndarray of float32, shape (gh, gw), or None
+        Height of each grid point above the table (metres, NaN where invalid); when given, the
+        colour merge only joins blobs whose tops are level (see :func:`merge_same_colour_neighbours`).
+
+    Returns
+    -------
+    labels : ndarray of int64, shape (gh, gw)
+        Object index per grid pixel, -1 for none (size limits not applied yet).
+    normals : ndarray of float32, shape (gh, gw, 3)
+        Grid normals (towards the viewpoint), NaN outside the candidates' window; used by the
+        shape descriptor.
+    """
+    gh, gw = candidate.shape
+    grid_labels = np.full((gh, gw), -1, dtype=np.int64)
+    grid_normals_out = np.full((gh, gw, 3), np.nan, dtype=np.float32)
+    rows_any, cols_any = np.flatnonzero(candidate.any(axis=1)), np.flatnonzero(candidate.any(axis=0))
+    if not len(rows_any):
+        return grid_labels, grid_normals_out
+    # Work only on the window around the candidates (plus what the filters reach): the objects
+    # cover a small part of the image, and every step below is per pixel.
+    margin = config.smoothing + config.normal_step + config.offset + 2
+    r0, r1 = max(0, rows_any[0] - margin), min(gh, rows_any[-1] + margin + 1)
+    c0, c1 = max(0, cols_any[0] - margin), min(gw, cols_any[-1] + margin + 1)
+    window = np.ascontiguousarray(grid[r0:r1, c0:c1])
+    cand = candidate[r0:r1, c0:c1]
+    normals, smoothed = grid_normals(window, viewpoint, config.smoothing, config.normal_step)
+    boundary = crease_boundary(normals, smoothed, config)
+    core = cand & ~boundary
+    # Distances to the sensor: depth noise and occlusion are about range, whatever the frame.
+    ranges = np.sqrt(_sq_dist(window, np.asarray(viewpoint, dtype=np.float32)))
+    labels = _grid_components(window, core, ranges, config)
+    counts = np.bincount(labels[labels >= 0], minlength=1)
+    labels = _relabel(labels, counts >= config.min_core)
+    if labels.max() >= 0:
+        # Boundary (and small-blob) pixels go to the nearest kept blob, if close in 3D.
+        dist, (ri, ci) = ndimage.distance_transform_edt(labels < 0, return_indices=True)
+        nearest = labels[ri, ci]
+        with np.errstate(invalid="ignore"):
+            give = cand & (labels < 0) & (nearest >= 0) & (dist <= config.assign_pixels)
+            give[give] = _sq_dist(window[give], window[ri[give], ci[give]]) < config.assign_distance ** 2
+        labels[give] = nearest[give]
+        labels = merge_occluded_parts(ranges, labels, config)
+        if colors is not None:
+            window_colors = colors[r0:r1, c0:c1].reshape(-1, 3)
+            window_heights = None if heights is None else heights[r0:r1, c0:c1]
+            labels = merge_same_colour_neighbours(window, window_colors, labels, config, window_heights)
+    grid_labels[r0:r1, c0:c1] = labels
+    grid_normals_out[r0:r1, c0:c1] = normals
+    return grid_labels, grid_normals_out
+
+
+def grid_members(points: np.ndarray, width: int, height: int, grid: np.ndarray, labels: np.ndarray,
+                 plane: np.ndarray, config: SegmentationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Back to full resolution: the cloud's points in each labelled grid cell.
+
+    A pixel of the cloud takes its grid cell's label when it is a candidate (more than
+    ``config.min_height`` above the table) and lies on the same surface as the cell's sampled
+    point (within ``config.assign_distance``). Only the pixels of labelled cells are looked at.
 
     Parameters
     ----------
     points : ndarray of float32, shape (height * width, 3), metres
-        Row-major, NaN for invalid pixels.
-    candidate : ndarray of bool, shape (height * width,)
-        Points that may belong to objects (valid, above the table, not on a wall).
     width, height : int
-    viewpoint : array-like of shape (3,)
+    grid : ndarray of float32, shape (gh, gw, 3)
+        ``points`` at every ``config.stride``-th row and column.
+    labels : ndarray of int, shape (gh, gw)
+        Grid labels (-1 none), from :func:`segment_grid`.
+    plane : ndarray of shape (4,)
+        The table, unit normal towards the sensor.
     config : SegmentationConfig
-    colors : ndarray of uint8, shape (height * width, 3), or None
-        RGB; when given, touching blobs of the same colour are joined.
-    plane : ndarray of shape (4,) or None
-        The table (unit normal upwards); when given, the colour merge only joins blobs whose tops
-        are level (see :func:`merge_same_colour_neighbours`).
 
     Returns
     -------
-    labels : ndarray of int64, shape (height * width,)
-        Object index per point, -1 for none (size limits not applied yet).
-    normals : ndarray of float32, shape (height * width, 3)
-        Grid normals (towards the viewpoint) at the sampled pixels, NaN elsewhere; used by the
-        shape descriptor.
-    sampled : ndarray of bool, shape (height * width,)
-        The pixels of the grid.
+    index : ndarray of int64, shape (M,)
+        The labelled points' indices in ``points``, by label and ascending within a label.
+    label : ndarray of int64, shape (M,)
+        Their labels.
     """
     s = max(1, int(config.stride))
-    image = points.reshape(height, width, 3)
-    full_grid = image[::s, ::s]
-    full_cand = candidate.reshape(height, width)[::s, ::s]
-    gh, gw = full_cand.shape
-    grid_labels = np.full((gh, gw), -1, dtype=np.int64)
-    grid_normals_out = np.full((gh, gw, 3), np.nan, dtype=np.float32)
-    rows_any, cols_any = np.flatnonzero(full_cand.any(axis=1)), np.flatnonzero(full_cand.any(axis=0))
-    if len(rows_any):
-        # Work only on the window around the candidates (plus what the filters reach): the
-        # objects cover a small part of the image, and every step below is per pixel.
-        margin = config.smoothing + config.normal_step + config.offset + 2
-        r0, r1 = max(0, rows_any[0] - margin), min(gh, rows_any[-1] + margin + 1)
-        c0, c1 = max(0, cols_any[0] - margin), min(gw, cols_any[-1] + margin + 1)
-        grid = np.ascontiguousarray(full_grid[r0:r1, c0:c1])
-        cand_grid = full_cand[r0:r1, c0:c1]
-        normals, smoothed = grid_normals(grid, viewpoint, config.smoothing, config.normal_step)
-        boundary = crease_boundary(normals, smoothed, config)
-        core = cand_grid & ~boundary
-        # Distances to the sensor: depth noise and occlusion are about range, whatever the frame.
-        ranges = np.sqrt(_sq_dist(grid, np.asarray(viewpoint, dtype=np.float32)))
-        labels = _grid_components(grid, core, ranges, config)
-        counts = np.bincount(labels[labels >= 0], minlength=1)
-        labels = _relabel(labels, counts >= config.min_core)
-        if labels.max() >= 0:
-            # Boundary (and small-blob) pixels go to the nearest kept blob, if close in 3D.
-            dist, (ri, ci) = ndimage.distance_transform_edt(labels < 0, return_indices=True)
-            nearest = labels[ri, ci]
-            with np.errstate(invalid="ignore"):
-                give = cand_grid & (labels < 0) & (nearest >= 0) & (dist <= config.assign_pixels)
-                give[give] = _sq_dist(grid[give], grid[ri[give], ci[give]]) < config.assign_distance ** 2
-            labels[give] = nearest[give]
-            labels = merge_occluded_parts(ranges, labels, config)
-            if colors is not None:
-                grid_colors = colors.reshape(height, width, 3)[::s, ::s][r0:r1, c0:c1].reshape(-1, 3)
-                heights = None if plane is None else signed_distance(grid, plane)
-                labels = merge_same_colour_neighbours(grid, grid_colors, labels, config, heights)
-        grid_labels[r0:r1, c0:c1] = labels
-        grid_normals_out[r0:r1, c0:c1] = normals
-    labels, grid = grid_labels, full_grid
-
-    # Back to full resolution: every candidate pixel takes its grid cell's label when it lies on
-    # the same surface (close to the cell's sampled point).
-    full = np.full(height * width, -1, dtype=np.int64)
-    idx = np.flatnonzero(candidate)
-    cell_r, cell_c = (idx // width) // s, (idx % width) // s
+    cell_r, cell_c = np.nonzero(labels >= 0)
     cell_labels = labels[cell_r, cell_c]
-    labelled = cell_labels >= 0
-    idx, cell_r, cell_c, cell_labels = idx[labelled], cell_r[labelled], cell_c[labelled], cell_labels[labelled]
+    cell_points = grid[cell_r, cell_c]
+    # The s x s pixels of each cell, in row-major order of the image.
+    dr, dc = np.divmod(np.arange(s * s), s)
+    rows = (cell_r * s)[:, None] + dr
+    cols = (cell_c * s)[:, None] + dc
+    inside = (rows < height) & (cols < width)
+    index = (rows * width + cols)[inside]
+    cell = np.broadcast_to(np.arange(len(cell_r))[:, None], rows.shape)[inside]
+    p = np.take(points, index, axis=0)
     with np.errstate(invalid="ignore"):
-        same = _sq_dist(np.take(points, idx, axis=0), grid[cell_r, cell_c]) < config.assign_distance ** 2
-    full[idx[same]] = cell_labels[same]
-
-    sampled = np.zeros((height, width), dtype=bool)
-    sampled[::s, ::s] = True
-    full_normals = np.full((height, width, 3), np.nan, dtype=np.float32)
-    full_normals[::s, ::s] = grid_normals_out
-    return full, full_normals.reshape(-1, 3), sampled.ravel()
+        keep = (signed_distance(p, plane) > config.min_height) & \
+            (_sq_dist(p, cell_points[cell]) < config.assign_distance ** 2)
+    index, label = index[keep], cell_labels[cell[keep]]
+    order = np.lexsort((index, label))
+    return index[order], label[order]
 
 
 # --------------------------------------------------------------------------- unorganized clouds
@@ -569,18 +591,36 @@ def size_filter(points: np.ndarray, labels: np.ndarray, config: SegmentationConf
     objects : list of ndarray of int64
     """
     labelled = np.flatnonzero(labels >= 0)
-    if len(labelled) == 0:
-        return []
     order = labelled[np.argsort(labels[labelled], kind="stable")]
-    sorted_labels = labels[order]
-    starts = np.flatnonzero(np.r_[True, sorted_labels[1:] != sorted_labels[:-1]])
-    sizes = np.diff(np.r_[starts, len(order)])
+    return sized_blobs(points, order, labels[order], config)
+
+
+def sized_blobs(points: np.ndarray, index: np.ndarray, label: np.ndarray,
+                config: SegmentationConfig) -> list[np.ndarray]:
+    """:func:`size_filter` of labelled points given as ``index`` (M,) and ``label`` (M,), sorted by label.
+
+    Returns
+    -------
+    objects : list of ndarray of int64
+        The ``index`` entries of each label within the size limits, largest first.
+    """
+    if len(index) == 0:
+        return []
+    starts = np.flatnonzero(np.r_[True, label[1:] != label[:-1]])
+    return within_limits(points, [index[a:b] for a, b in zip(starts, np.r_[starts[1:], len(index)])], config)
+
+
+def within_limits(points: np.ndarray, blobs: list[np.ndarray], config: SegmentationConfig) -> list[np.ndarray]:
+    """The ``blobs`` (point index arrays) within the size limits, largest first (stable)."""
+    if not blobs:
+        return []
+    sizes = np.array([len(b) for b in blobs])
+    order = np.concatenate(blobs)
+    starts = np.r_[0, np.cumsum(sizes)[:-1]]
     # Per-blob extents in one pass: columns made contiguous, then max/min by segment.
     cols = np.take(points, order, axis=0).T.copy()
     side = np.max(np.maximum.reduceat(cols, starts, axis=1) - np.minimum.reduceat(cols, starts, axis=1), axis=0)
-    objects = []
-    for start, size, extent in zip(starts, sizes, side):
-        if config.min_points <= size <= config.max_points and config.min_size <= extent <= config.max_size:
-            objects.append(order[start:start + size])
+    objects = [b for b, size, extent in zip(blobs, sizes, side)
+               if config.min_points <= size <= config.max_points and config.min_size <= extent <= config.max_size]
     objects.sort(key=len, reverse=True)
     return objects

@@ -26,8 +26,7 @@ its points.
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
-from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 ORIENTATION_STEP = np.deg2rad(0.25)
 """Radians between the rectangle orientations tried."""
@@ -110,14 +109,47 @@ def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: f
     _, voxel_of, count = np.unique((cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2],
                                    return_inverse=True, return_counts=True)
     voxel_of = voxel_of.ravel()
-    centroid = np.zeros((len(count), 3))
-    np.add.at(centroid, voxel_of, p)
-    centroid /= count[:, None]
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centroid))
-    cloud.estimate_covariances(o3d.geometry.KDTreeSearchParamRadius(radius))
-    l = np.linalg.eigvalsh(np.asarray(cloud.covariances))  # ascending: l3, l2, l1
-    line = (l[:, 2] - l[:, 1]) > linearity * np.maximum(l[:, 2], 1e-18)
+    m = len(count)
+    centroid = np.stack([np.bincount(voxel_of, weights=p[:, k], minlength=m) for k in range(3)])
+    centroid /= count
+    l2, l1 = _neighbourhood_eigenvalues(centroid, radius)
+    line = (l1 - l2) > linearity * np.maximum(l1, 1e-18)
     return line[voxel_of]
+
+
+def _neighbourhood_eigenvalues(xyz: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two largest eigenvalues (l2, l1) of the covariance of each point's ``radius`` ball.
+
+    ``xyz`` (3, m) are the points' coordinates (metres); a ball holds the points closer than
+    ``radius``, the point itself included; the covariance is the ball's raw second moments minus
+    the product of its means, as Open3D's ``estimate_covariances``. The pairs come from scipy's
+    k-d tree and the moments from sums over them (one thread, no OpenMP pool to wait for on a busy
+    machine); the eigenvalues of the symmetric 3x3 matrices in closed form (Smith 1961).
+    """
+    m = xyz.shape[1]
+    pairs = cKDTree(xyz.T).query_pairs(radius, output_type="ndarray")
+    own = np.arange(m)
+    i = np.concatenate([pairs[:, 0], pairs[:, 1], own])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0], own])
+    x, y, z = xyz[0, j], xyz[1, j], xyz[2, j]
+    n = np.bincount(i, minlength=m).astype(np.float64)
+
+    def mean(w):
+        return np.bincount(i, weights=w, minlength=m) / n
+
+    mx, my, mz = mean(x), mean(y), mean(z)
+    a, b, c = mean(x * x) - mx * mx, mean(y * y) - my * my, mean(z * z) - mz * mz
+    d, e, f = mean(x * y) - mx * my, mean(y * z) - my * mz, mean(x * z) - mx * mz
+    q = (a + b + c) / 3.0
+    off = d * d + e * e + f * f
+    p = np.sqrt(((a - q) ** 2 + (b - q) ** 2 + (c - q) ** 2 + 2.0 * off) / 6.0)
+    inv = np.divide(1.0, p, out=np.zeros_like(p), where=p > 0)
+    a, b, c, d, e, f = (a - q) * inv, (b - q) * inv, (c - q) * inv, d * inv, e * inv, f * inv
+    half_det = (a * (b * c - e * e) - d * (d * c - e * f) + f * (d * e - b * f)) / 2.0
+    phi = np.arccos(np.clip(half_det, -1.0, 1.0)) / 3.0
+    l1 = q + 2.0 * p * np.cos(phi)
+    l3 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    return 3.0 * q - l1 - l3, l1
 
 
 def table_size(points: np.ndarray, plane: np.ndarray, ignore_thin_parts: bool = True) -> np.ndarray:
