@@ -28,6 +28,15 @@ a shared machine, and the load average before and after.
 
     .venv/bin/python benchmarks/bench_perception.py [--scenes 0 4 8 ...] [--repeats 10]
         [--tool-repeats 1] [--no-tools] [--blas-threads N] [--profile] [--json FILE]
+        [--service-rounds 1] [--baseline REV]
+
+``--service-rounds N`` (default 1) also sends every scene N times, each time as a new situation
+(a cold frame), through a real ``python -m services.perception`` process behind an in-process Zenoh
+router on loopback, and prints the median time from the put on ``robot/cloud`` to the arrival of
+its ``features/object`` (:func:`bench_service`); ``--baseline REV`` runs the service of git
+revision REV (exported with ``git archive``) beside it, frame by frame in turns, so that the two
+medians come from the same machine load. Beside them: the issue's figure before (68 ms) and PCL's
+tools (1.5 s in the issue; this run's, unless ``--no-tools``).
 
 ``--profile`` adds a per-step breakdown of our pipeline (timers around plane, segmentation and
 its steps, walls, VFH, colour, decode, encode; measured in a separate run so that the timers do
@@ -339,6 +348,133 @@ def profile_ours(payloads: dict, repeats: int, codec) -> dict:
             "cprofile_top": rows[:25]}
 
 
+# --------------------------------------------------------------------------- through the service
+
+ISSUE_SERVICE_MS = 68.0  # through the service, cold frames, before the fast paths (issue 17's figure)
+ISSUE_PCL_MS = 1500.0    # PCL's tools on the same work, as the issue quotes them
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of process ``pid`` (every thread) from /proc; None where unreadable."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _code_root(revision: str, into: Path) -> Path:
+    """The repository's tree at git ``revision``, exported into ``into`` (``git archive``)."""
+    into.mkdir(parents=True, exist_ok=True)
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", revision], capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    return into
+
+
+def bench_service(scenes: list[int], rounds: int, roots: dict[str, Path], log_dir: Path,
+                  timeout: float = 60.0) -> dict:
+    """Cold frames through real perception service processes, one per code root, side by side.
+
+    An in-process Zenoh router listens on a free loopback port; each root's ``python -m
+    services.perception`` connects to it under its own namespace (its label). Every frame is a
+    new situation (so the service starts it from the pipeline's initial state: a cold frame, as on
+    the robot); its PointCloud is encoded beforehand, and the time from the ``put`` on
+    ``robot/cloud`` to the arrival of its ``features/object`` is measured. The services take turns
+    frame by frame (the order swapped each round) so that both see the same machine load; the
+    first frame of each is a warm-up and not counted.
+
+    Returns
+    -------
+    figures : dict
+        Per label: ``latency`` (s per frame), ``cpu`` (s of the service process per frame, every
+        thread; empty where /proc is unreadable), ``objects`` (per frame).
+    """
+    import socket
+    import threading
+
+    import zenoh
+
+    from common.delivery import declare_publisher
+    from common.keys import Keys
+    from common.zenoh_config import build_config
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    clouds = {s: read_pcd(DATA / f"learn{s}.pcd") for s in scenes}
+    out = {label: {"latency": [], "cpu": [], "objects": []} for label in roots}
+    procs, logs = {}, {}
+    with zenoh.open(build_config("router", listen=[endpoint])), \
+            zenoh.open(build_config("client", connect=[endpoint])) as session:
+        arrived: dict[str, tuple[float, int]] = {}
+        done = threading.Condition()
+
+        def on_features(sample):
+            t = time.perf_counter()
+            msg = decode(ObjectFeatures, sample.payload.to_bytes())
+            with done:
+                arrived[msg.situation] = (t, len(msg.objects))
+                done.notify_all()
+
+        subscribers, publishers = [], {}
+        try:
+            for label, root in roots.items():
+                keys = Keys(label)
+                subscribers.append(session.declare_subscriber(keys.object_features, on_features))
+                publishers[label] = declare_publisher(session, keys.cloud, cache=1)
+                logs[label] = open(log_dir / f"perception-{label}.log", "wb")
+                env = dict(os.environ, PYTHONPATH=str(root), PYTHONUNBUFFERED="1")
+                procs[label] = subprocess.Popen(
+                    [sys.executable, "-m", "services.perception", "--connect", endpoint, "--namespace", label],
+                    cwd=root, env=env, stdout=logs[label], stderr=subprocess.STDOUT)
+            for label in roots:
+                token = Keys(label).service("perception")
+                deadline = time.monotonic() + timeout
+                while not any(True for _ in session.liveliness().get(token, timeout=1.0)):
+                    if procs[label].poll() is not None or time.monotonic() > deadline:
+                        raise RuntimeError(f"perception service {label!r} did not start; see {log_dir}")
+            labels = list(roots)
+            # Each service's first frame (imports and caches warming up) is not counted.
+            frames = [(-1, scenes[0])] + [(r, s) for r in range(rounds) for s in scenes]
+            for k, (r, s) in enumerate(frames):
+                for label in (labels if k % 2 == 0 else labels[::-1]):
+                    cloud = clouds[s]
+                    situation = f"bench-{label}-{r}-{s}"
+                    payload = encode(PointCloud(situation=situation, points=cloud.points, width=cloud.width,
+                                                height=cloud.height, colors=cloud.colors, stamp=time.time(),
+                                                viewpoint=[float(x) for x in cloud.origin]))
+                    cpu0 = _cpu_seconds(procs[label].pid)
+                    t0 = time.perf_counter()
+                    publishers[label].put(payload)
+                    with done:
+                        if not done.wait_for(lambda: situation in arrived, timeout):
+                            raise RuntimeError(f"no features/object for {situation} within {timeout} s")
+                        t1, n_objects = arrived.pop(situation)
+                    cpu1 = _cpu_seconds(procs[label].pid)
+                    if r < 0:
+                        continue
+                    out[label]["latency"].append(t1 - t0)
+                    out[label]["objects"].append(n_objects)
+                    if cpu0 is not None and cpu1 is not None:
+                        out[label]["cpu"].append(cpu1 - cpu0)
+        finally:
+            for sub in subscribers:
+                sub.undeclare()
+            for pub in publishers.values():
+                pub.undeclare()
+            for proc in procs.values():
+                proc.terminate()
+            for proc in procs.values():
+                try:
+                    proc.wait(15)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(10)
+            for log in logs.values():
+                log.close()
+    return out
+
+
 # --------------------------------------------------------------------------- report
 
 def blas_threads() -> str:
@@ -363,6 +499,10 @@ def main() -> int:
     ap.add_argument("--profile", action="store_true", help="also print the per-step breakdown of ours")
     ap.add_argument("--blas-threads", type=int, default=None, metavar="N",
                     help="limit numpy's BLAS to N threads for our pipeline (threadpoolctl); default: as is")
+    ap.add_argument("--service-rounds", type=int, default=1, metavar="N",
+                    help="cold frames of each scene through the service process (0: skip; default 1)")
+    ap.add_argument("--baseline", default=None, metavar="REV",
+                    help="also run the service of git revision REV (git archive), frame by frame beside ours")
     ap.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the figures as JSON")
     args = ap.parse_args()
     if not DATA.is_dir():
@@ -483,9 +623,50 @@ def report(args, use_tools: bool, missing: list[str], config, codec) -> int:
         print(f"  {'cumul.':>8s} {'own':>8s}")
         for cum, own, name in prof["cprofile_top"]:
             print(f"  {cum:8.2f} {own:8.2f}  {name}")
+    if args.service_rounds > 0:
+        figures["service"] = report_service(args, figures.get("pcl_wall_ms"))
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1, default=float))
     return 0
+
+
+def report_service(args, pcl_wall_ms: float | None) -> dict:
+    """Run and print :func:`bench_service`: this tree's service, and the baseline revision's beside it."""
+    with tempfile.TemporaryDirectory() as tmp:
+        roots = {"ours": REPO}
+        if args.baseline:
+            roots["baseline"] = _code_root(args.baseline, Path(tmp) / "baseline")
+        load0 = os.getloadavg()
+        got = bench_service(args.scenes, args.service_rounds, roots, Path(tmp))
+        load1 = os.getloadavg()
+    n = len(args.scenes) * args.service_rounds
+    print(f"\nthrough the service: python -m services.perception behind an in-process Zenoh router on loopback, "
+          f"put on robot/cloud -> features/object received; every frame a new situation (cold); {n} frames per "
+          f"service{' taking turns' if len(roots) > 1 else ''}; load average {load0[0]:.1f} before, "
+          f"{load1[0]:.1f} after, {os.cpu_count()} cores")
+    print(f"  {'service':40s} {'median ms':>10s} {'p90 ms':>8s} {'CPU ms':>8s}  objects per frame "
+          f"(CPU: the service process, every thread, mean per frame)")
+    figures = {"load_average": [load0[0], load1[0]], "frames": n}
+    for label, r in got.items():
+        name = "ours (this tree)" if label == "ours" else f"baseline ({args.baseline})"
+        med, p90 = med_ms(r["latency"]), float(np.percentile(r["latency"], 90)) * 1e3
+        # /proc counts CPU time in clock ticks (10 ms): the mean over the frames, not the median.
+        cpu = float(np.mean(r["cpu"])) * 1e3 if r["cpu"] else float("nan")
+        print(f"  {name:40s} {med:10.1f} {p90:8.1f} {cpu:8.1f}  {r['objects'][:len(args.scenes)]}")
+        figures[label] = {"median_ms": med, "p90_ms": p90, "cpu_ms": cpu, "objects": r["objects"]}
+    ours = figures["ours"]["median_ms"]
+    if "baseline" in got:
+        ratio = figures["baseline"]["median_ms"] / ours
+        same = got["baseline"]["objects"] == got["ours"]["objects"]
+        print(f"  baseline / ours: {ratio:.2f}x on the median latency, "
+              f"{figures['baseline']['cpu_ms'] / figures['ours']['cpu_ms']:.2f}x on the service's CPU time; "
+              f"objects per frame {'the same' if same else 'differ'}")
+        figures["ratio"] = ratio
+    beside = f"the issue's figure before: {ISSUE_SERVICE_MS:.0f} ms; PCL's tools: {ISSUE_PCL_MS / 1e3:.1f} s (issue)"
+    if pcl_wall_ms is not None and np.isfinite(pcl_wall_ms):
+        beside += f", {pcl_wall_ms / 1e3:.2f} s wall in this run"
+    print(f"  beside: {beside}; aim <= 20 ms median: {'met' if ours <= 20 else 'not met'} ({ours:.1f} ms)")
+    return figures
 
 
 if __name__ == "__main__":

@@ -156,10 +156,10 @@ class PerceptionPipeline:
             candidate = (signed_distance(points, plane) > cfg.segmentation.min_height) & valid
         labels, normals, sampled = segment_unorganized(points, candidate, viewpoint, cfg.segmentation)
         grid_index = np.flatnonzero(sampled)
-        lookup = np.full(n, -1, dtype=np.int64)
-        lookup[grid_index] = np.arange(len(grid_index))
+        grid_row = np.full(n, -1, dtype=np.int64)
+        grid_row[grid_index] = np.arange(len(grid_index))
         blobs = size_filter(points, labels, cfg.segmentation)
-        objects = [self._describe(points, colors, normals[grid_index], lookup, members, viewpoint, plane)
+        objects = [self._describe(points, colors, normals[grid_index], grid_row, members, viewpoint, plane)
                    for members in blobs]
         return FrameResult(plane, objects, self.tracker.tracked)
 
@@ -192,16 +192,12 @@ class PerceptionPipeline:
         unbounded = replace(cfg.segmentation, max_points=np.iinfo(np.int64).max, max_size=np.inf)
         blobs = self._remove_walls(points, sized_blobs(points, index, label, unbounded), width, height, plane)
         blobs = within_limits(points, blobs, cfg.segmentation)
-        # Grid pixel of each point of the cloud that is one (pixel row and column multiples of s).
-        gw = grid.shape[1]
+        # Row of the grid normals of each point of the cloud that is a grid point, -1 elsewhere.
+        grid_row = np.full((height, width), -1, dtype=np.int32)
+        grid_row[::s, ::s] = np.arange(grid.shape[0] * grid.shape[1], dtype=np.int32).reshape(grid.shape[:2])
+        grid_row = grid_row.ravel()
         flat_normals = normals.reshape(-1, 3)
-
-        def grid_cell(members):
-            r, c = np.divmod(members, width)
-            on = (r % s == 0) & (c % s == 0)
-            return on, (r[on] // s) * gw + c[on] // s
-
-        objects = [self._describe_organized(points, colors, flat_normals, grid_cell, members, viewpoint, plane)
+        objects = [self._describe(points, colors, flat_normals, grid_row, members, viewpoint, plane)
                    for members in blobs]
         return FrameResult(plane, objects, self.tracker.tracked)
 
@@ -219,15 +215,11 @@ class PerceptionPipeline:
             kept.append(members)
         return kept
 
-    def _describe(self, points, colors, grid_normals, lookup, members, viewpoint, plane) -> DetectedObject:
-        """Descriptors of one unorganized object; ``lookup`` maps a point to its row of ``grid_normals``."""
-        row = lookup[members]
+    def _describe(self, points, colors, grid_normals, grid_row, members, viewpoint, plane) -> DetectedObject:
+        """Descriptors of one object; ``grid_row`` maps a point to its row of ``grid_normals`` (-1: none)."""
+        row = grid_row[members]
         on = row >= 0
         return self._descriptors(points, colors, members, members[on], grid_normals[row[on]], viewpoint, plane)
-
-    def _describe_organized(self, points, colors, grid_normals, grid_cell, members, viewpoint, plane):
-        on, cell = grid_cell(members)
-        return self._descriptors(points, colors, members, members[on], grid_normals[cell], viewpoint, plane)
 
     def _descriptors(self, points, colors, members, on_grid, normals, viewpoint, plane) -> DetectedObject:
         """The object of ``members`` (point indices); ``on_grid`` its grid points, ``normals`` theirs."""

@@ -517,8 +517,12 @@ def grid_members(points: np.ndarray, width: int, height: int, grid: np.ndarray, 
     with np.errstate(invalid="ignore"):
         keep = (signed_distance(p, plane) > config.min_height) & \
             (_sq_dist(p, cell_points[cell]) < config.assign_distance ** 2)
-    index, label = index[keep], cell_labels[cell[keep]]
-    order = np.lexsort((index, label))
+    index, label, rows = index[keep], cell_labels[cell[keep]], rows[inside][keep]
+    # Cells come row-major, so the pixels of one image row are in ascending order already: a
+    # stable sort by row, then by label, orders them (small integers: numpy's radix sort).
+    order = np.argsort(rows.astype(np.int16 if height < 2**15 else np.int64), kind="stable")
+    index, label = index[order], label[order]
+    order = np.argsort(label.astype(np.int16 if len(cell_r) < 2**15 else np.int64), kind="stable")
     return index[order], label[order]
 
 
