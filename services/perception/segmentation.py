@@ -150,17 +150,32 @@ def _sq_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return _dot(d, d)
 
 
+def planar(image: np.ndarray) -> np.ndarray:
+    """``image`` (..., 3) with each channel stored contiguously (the same shape, a view).
+
+    numpy works on the whole array in memory order and keeps that order in its results, so the
+    elementwise steps cost the same, while every per-channel access (``_dot``, the filters, a
+    coordinate's column) reads contiguous memory instead of every third value.
+    """
+    return np.moveaxis(np.ascontiguousarray(np.moveaxis(image, -1, 0)), 0, -1)
+
+
+def _isfinite3(image: np.ndarray) -> np.ndarray:
+    """Where all three channels of ``image`` (..., 3) are finite."""
+    return np.isfinite(image[..., 0]) & np.isfinite(image[..., 1]) & np.isfinite(image[..., 2])
+
+
 def _nan_box_filter(image: np.ndarray, valid: np.ndarray, width: int) -> np.ndarray:
     """Mean of the valid neighbours in a ``width`` box, per channel; NaN where invalid."""
     weight = ndimage.uniform_filter(valid.astype(np.float32), width, mode="constant")
-    filled = np.where(valid[..., None], image, 0.0).astype(np.float32)
-    out = np.empty_like(filled)
+    out = np.empty((3, *valid.shape), dtype=np.float32)
     for ch in range(3):
-        out[..., ch] = ndimage.uniform_filter(filled[..., ch], width, mode="constant")
+        filled = np.where(valid, image[..., ch], np.float32(0.0)).astype(np.float32, copy=False)
+        ndimage.uniform_filter(filled, width, mode="constant", output=out[ch])
     with np.errstate(invalid="ignore", divide="ignore"):
-        out /= weight[..., None]
-    out[~valid] = np.nan
-    return out
+        out /= weight
+    np.copyto(out, np.float32(np.nan), where=~valid)
+    return np.moveaxis(out, 0, -1)
 
 
 def grid_normals(grid: np.ndarray, viewpoint, smoothing: int, step: int):
@@ -179,22 +194,28 @@ def grid_normals(grid: np.ndarray, viewpoint, smoothing: int, step: int):
     Returns
     -------
     normals : ndarray of float32, shape (H, W, 3)
-        Unit normals towards the viewpoint, NaN where undefined.
+        Unit normals towards the viewpoint, NaN where undefined (channels stored apart, see
+        :func:`planar`).
     smoothed : ndarray of float32, shape (H, W, 3)
         The smoothed points.
     """
-    valid = np.isfinite(grid).all(axis=-1)
-    smoothed = _nan_box_filter(grid, valid, smoothing) if smoothing > 1 else grid.astype(np.float32)
+    valid = _isfinite3(grid)
+    smoothed = _nan_box_filter(grid, valid, smoothing) if smoothing > 1 else planar(grid.astype(np.float32))
     dx = np.full_like(smoothed, np.nan)
     dy = np.full_like(smoothed, np.nan)
     dx[:, step:-step] = smoothed[:, 2 * step:] - smoothed[:, :-2 * step]
     dy[step:-step, :] = smoothed[2 * step:, :] - smoothed[:-2 * step, :]
-    normals = np.cross(dx, dy)
+    # dx x dy, written out per channel (the products and differences of np.cross).
+    normals = np.empty((3, *valid.shape), dtype=np.float32)
+    normals[0] = dx[..., 1] * dy[..., 2] - dx[..., 2] * dy[..., 1]
+    normals[1] = dx[..., 2] * dy[..., 0] - dx[..., 0] * dy[..., 2]
+    normals[2] = dx[..., 0] * dy[..., 1] - dx[..., 1] * dy[..., 0]
+    normals = np.moveaxis(normals, 0, -1)
     with np.errstate(invalid="ignore", divide="ignore"):
         normals /= np.sqrt(_dot(normals, normals))[..., None]
     to_view = np.asarray(viewpoint, dtype=np.float32) - smoothed
     flip = _dot(normals, to_view) < 0
-    normals[flip] *= -1
+    np.negative(normals, out=normals, where=flip[..., None])
     return normals, smoothed
 
 
@@ -308,19 +329,20 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
         return labels
     h, w = labels.shape
     pair_keys = []
+    on = labels >= 0
     for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
         for k in range(1, config.contact_pixels + 1):
             r, c = dr * k, dc * k
             c0, c1 = max(0, -c), w - max(0, c)  # columns of the first pixel of each pair
             a = labels[:h - r, c0:c1]
             b = labels[r:, c0 + c:c1 + c]
-            touch = (a >= 0) & (b >= 0) & (a != b)
-            if not touch.any():
+            rows, cols = np.nonzero(on[:h - r, c0:c1] & on[r:, c0 + c:c1 + c] & (a != b))
+            if not len(rows):
                 continue
             with np.errstate(invalid="ignore"):
-                gap = grid[:h - r, c0:c1][touch] - grid[r:, c0 + c:c1 + c][touch]
+                gap = grid[rows, cols + c0] - grid[rows + r, cols + c0 + c]
                 near = _dot(gap, gap) < config.assign_distance ** 2
-            la, lb = a[touch][near], b[touch][near]
+            la, lb = a[rows[near], cols[near]], b[rows[near], cols[near]]
             pair_keys.append(np.minimum(la, lb) * n + np.maximum(la, lb))
     if not pair_keys:
         return labels
@@ -330,12 +352,19 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
         return labels
     flat = labels.ravel()
     labelled = flat >= 0
-    hists = label_histograms(color_bins(colors[labelled], MERGE_HUES), flat[labelled], n, MERGE_BINS)
-    if heights is not None:
-        tops = ndimage.maximum(np.nan_to_num(heights, nan=-np.inf), labels, index=np.arange(n))
-    else:
-        tops = np.zeros(n)
     sizes = np.bincount(flat[labelled], minlength=n)
+    # Colours only of the blobs in a contact the loop below looks at (the others' stay zero).
+    involved = np.zeros(n, dtype=bool)
+    for (x, y), count in contacts.items():
+        if count >= config.part_contact:
+            involved[x] = involved[y] = True
+    pick = np.flatnonzero(labelled)
+    pick = pick[involved[flat[pick]]]
+    hists = label_histograms(color_bins(colors[pick], MERGE_HUES), flat[pick], n, MERGE_BINS)
+    tops = np.zeros(n)
+    if heights is not None:
+        tops = np.full(n, -np.inf)
+        np.maximum.at(tops, flat[labelled], np.nan_to_num(heights.ravel()[labelled], nan=-np.inf))
     parent = np.arange(n)
 
     def root(k):
@@ -372,9 +401,18 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     n = int(labels.max()) + 1
     if n < 2:
         return labels
-    pixels = [np.argwhere(labels == k) for k in range(n)]
+    # Each blob's pixels (row, column) in row-major order, as np.argwhere(labels == k) gives them.
+    where = np.flatnonzero(labels >= 0)
+    order = where[np.argsort(labels.ravel()[where], kind="stable")]
+    starts = np.r_[0, np.cumsum(np.bincount(labels.ravel()[where], minlength=n))]
+    rc = np.stack(np.divmod(order, labels.shape[1]), axis=1)
+    pixels = [rc[starts[k]:starts[k + 1]] for k in range(n)]
     # Only the outline matters for nearest pixels; a subsample keeps the cost low.
     trees = [cKDTree(p[:: max(1, len(p) // 400)]) for p in pixels]
+    # Bounding boxes: a pair whose boxes are further apart than the gap has no pair of pixels
+    # close enough, and needs no query.
+    lo = np.array([p.min(axis=0) if len(p) else (np.inf, np.inf) for p in pixels])
+    hi = np.array([p.max(axis=0) if len(p) else (-np.inf, -np.inf) for p in pixels])
     parent = np.arange(n)
 
     def root(k):
@@ -385,6 +423,9 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     for a in range(n):
         pa = trees[a].data
         for b in range(a + 1, n):
+            apart = np.maximum(0, np.maximum(lo[b] - hi[a], lo[a] - hi[b]))
+            if np.hypot(*apart) > config.merge_gap_pixels + 1:
+                continue
             dist, j = trees[b].query(pa, distance_upper_bound=config.merge_gap_pixels)
             m = int(np.argmin(dist))
             if not np.isfinite(dist[m]) or dist[m] < 2:
@@ -447,7 +488,7 @@ def segment_grid(grid: np.ndarray, candidate: np.ndarray, viewpoint, config: Seg
     margin = config.smoothing + config.normal_step + config.offset + 2
     r0, r1 = max(0, rows_any[0] - margin), min(gh, rows_any[-1] + margin + 1)
     c0, c1 = max(0, cols_any[0] - margin), min(gw, cols_any[-1] + margin + 1)
-    window = np.ascontiguousarray(grid[r0:r1, c0:c1])
+    window = planar(grid[r0:r1, c0:c1])
     cand = candidate[r0:r1, c0:c1]
     normals, smoothed = grid_normals(window, viewpoint, config.smoothing, config.normal_step)
     boundary = crease_boundary(normals, smoothed, config)
