@@ -61,7 +61,8 @@ def plane_basis(normal: np.ndarray) -> np.ndarray:
 def min_area_rectangle(xy: np.ndarray) -> np.ndarray:
     """Sides (long, short) of the minimum-area rectangle around 2-D points ``xy`` (n, 2), metres."""
     try:
-        hull = xy[ConvexHull(xy).vertices]
+        outer = xy[_outside_octagon(xy)]
+        hull = outer[ConvexHull(outer).vertices]
     except (QhullError, ValueError):
         # Collinear or too few points: the extent along the principal axis, no width.
         centred = xy - xy.mean(axis=0)
@@ -80,6 +81,28 @@ def min_area_rectangle(xy: np.ndarray) -> np.ndarray:
     w, l = np.ptp(u, axis=0), np.ptp(v, axis=0)
     k = int(np.argmin(w * l))
     return np.array([max(w[k], l[k]), min(w[k], l[k])])
+
+
+def _outside_octagon(xy: np.ndarray) -> np.ndarray:
+    """The points of ``xy`` (n, 2) that may be vertices of their convex hull (Akl & Toussaint 1978).
+
+    The points extreme in eight directions (every 45 degrees) span a convex polygon inside the
+    hull; a point strictly inside it is no hull vertex. The hull of the rest is the same, found
+    on a fraction of the points.
+    """
+    x, y = xy[:, 0], xy[:, 1]
+    s, d = x + y, x - y
+    extreme = [np.argmax(x), np.argmax(s), np.argmax(y), np.argmin(d),
+               np.argmin(x), np.argmin(s), np.argmin(y), np.argmax(d)]  # counter-clockwise
+    corners = xy[extreme]
+    keep = np.zeros(len(xy), dtype=bool)
+    keep[extreme] = True
+    inside = np.ones(len(xy), dtype=bool)
+    for (ax, ay), (bx, by) in zip(corners, np.roll(corners, -1, axis=0)):
+        if ax == bx and ay == by:
+            continue
+        inside &= (bx - ax) * (y - ay) - (by - ay) * (x - ax) > 0
+    return keep | ~inside
 
 
 def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: float = THIN_LINEARITY,
