@@ -92,6 +92,7 @@ class PerceptionNode:
         # clouds in another order and the offline experiment (a fresh pipeline per situation) give
         # the same features (issue 8). Clouds of one situation in a row are still tracked.
         self._initial = copy.deepcopy(pipeline)
+        self._spare: PerceptionPipeline | None = None  # the next situation's copy, made while idle
         self._situation: str | None = None
         self.queue: collections.deque[bytes] = collections.deque()
         self.queue_size = max(1, int(queue_size))
@@ -124,6 +125,10 @@ class PerceptionNode:
                     return
                 payload = self.queue.popleft()
             self.handle(payload)
+            if self._spare is None:
+                # Copying the initial state takes about a millisecond: done here, after the
+                # features are out, not between a cloud's arrival and its features.
+                self._spare = copy.deepcopy(self._initial)
 
     def handle(self, payload: bytes) -> ObjectFeatures | None:
         """Process one cloud payload and publish its features; None when the cloud was refused."""
@@ -149,7 +154,8 @@ class PerceptionNode:
 
     def _pipeline_for(self, situation: str) -> PerceptionPipeline:
         if situation != self._situation:
-            self.pipeline = copy.deepcopy(self._initial)
+            self.pipeline = self._spare if self._spare is not None else copy.deepcopy(self._initial)
+            self._spare = None
             self._situation = situation
         return self.pipeline
 

@@ -551,14 +551,22 @@ def grid_members(points: np.ndarray, width: int, height: int, grid: np.ndarray, 
     dr, dc = np.divmod(np.arange(s * s), s)
     rows = (cell_r * s)[:, None] + dr
     cols = (cell_c * s)[:, None] + dc
-    inside = (rows < height) & (cols < width)
-    index = (rows * width + cols)[inside]
-    cell = np.broadcast_to(np.arange(len(cell_r))[:, None], rows.shape)[inside]
-    p = np.take(points, index, axis=0)
+    cell = np.broadcast_to(np.arange(len(cell_r))[:, None], rows.shape)
+    index = rows * width + cols
+    if height % s or width % s:  # cells on the last row or column may be cut by the border
+        inside = (rows < height) & (cols < width)
+        index, cell, rows = index[inside], cell[inside], rows[inside]
+    else:
+        index, cell, rows = index.ravel(), cell.ravel(), rows.ravel()
+    # Per coordinate (contiguous columns), the same arithmetic as signed_distance and _sq_dist.
+    p = [points[:, k][index] for k in range(3)]
+    q = [cell_points[:, k][cell] for k in range(3)]
+    a, b, c, d = (np.float32(v) for v in plane)
+    gap = [p[k] - q[k] for k in range(3)]
     with np.errstate(invalid="ignore"):
-        keep = (signed_distance(p, plane) > config.min_height) & \
-            (_sq_dist(p, cell_points[cell]) < config.assign_distance ** 2)
-    index, label, rows = index[keep], cell_labels[cell[keep]], rows[inside][keep]
+        keep = (p[0] * a + p[1] * b + p[2] * c + d > config.min_height) & \
+            (gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2] < config.assign_distance ** 2)
+    index, label, rows = index[keep], cell_labels[cell[keep]], rows[keep]
     # Cells come row-major, so the pixels of one image row are in ascending order already: a
     # stable sort by row, then by label, orders them (small integers: numpy's radix sort).
     order = np.argsort(rows.astype(np.int16 if height < 2**15 else np.int64), kind="stable")
