@@ -250,31 +250,26 @@ def _grid_components(grid: np.ndarray, mask: np.ndarray, ranges: np.ndarray,
                      config: SegmentationConfig) -> np.ndarray:
     """Connected components of ``mask`` over 4-neighbours closer than the range-dependent limit.
 
-    ``ranges`` (H, W) is each point's distance to the sensor.
+    ``ranges`` (H, W) is each point's distance to the sensor. Labels are numbered in the raster
+    order of each component's first pixel, -1 outside ``mask``.
+
+    The graph is drawn into an image of twice the size, pixel (r, c) at (2r, 2c) and the edge
+    between two neighbours on the pixel between them, set when the two are close enough; the
+    components of that image (scipy's ``ndimage.label``, 4-connected) are those of the graph, in
+    the same order (a component's first pixel in raster order is always one of its nodes).
     """
     h, w, _ = grid.shape
-    flat = grid.reshape(-1, 3)
-    flat_mask = mask.ravel()
-    idx = np.flatnonzero(flat_mask)
-    node = np.full(h * w, -1, dtype=np.int64)
-    node[idx] = np.arange(len(idx))
-    rows, cols = [], []
-    for off, inside in ((1, (idx % w) < w - 1), (w, idx < (h - 1) * w)):
-        a = idx[inside]
-        b = a + off
-        keep = flat_mask[b]
-        a, b = a[keep], b[keep]
-        z = ranges.ravel()[a]
-        limit = config.distance_near + config.distance_quadratic * z * z
-        near = _sq_dist(flat[a], flat[b]) < limit * limit
-        rows.append(node[a[near]])
-        cols.append(node[b[near]])
-    rows, cols = np.concatenate(rows), np.concatenate(cols)
-    graph = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(len(idx), len(idx)))
-    _, labels = connected_components(graph, directed=False)
-    out = np.full(h * w, -1, dtype=np.int64)
-    out[idx] = labels
-    return out.reshape(h, w)
+    limit = config.distance_near + config.distance_quadratic * ranges * ranges
+    up = np.zeros((2 * h - 1, 2 * w - 1), dtype=bool)
+    up[::2, ::2] = mask
+    with np.errstate(invalid="ignore"):
+        # The limit of the first pixel of each pair (left, top), as the pair list had it.
+        across = _sq_dist(grid[:, :-1], grid[:, 1:]) < limit[:, :-1] * limit[:, :-1]
+        down = _sq_dist(grid[:-1], grid[1:]) < limit[:-1] * limit[:-1]
+    up[::2, 1::2] = mask[:, :-1] & mask[:, 1:] & across
+    up[1::2, ::2] = mask[:-1] & mask[1:] & down
+    labels, _ = ndimage.label(up)
+    return labels[::2, ::2].astype(np.int64) - 1
 
 
 def _relabel(labels: np.ndarray, keep: np.ndarray) -> np.ndarray:
@@ -329,14 +324,16 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
         return labels
     h, w = labels.shape
     pair_keys = []
-    on = labels >= 0
+    compact = labels.astype(np.int32)  # half the memory to compare, twelve times
     for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
         for k in range(1, config.contact_pixels + 1):
             r, c = dr * k, dc * k
             c0, c1 = max(0, -c), w - max(0, c)  # columns of the first pixel of each pair
             a = labels[:h - r, c0:c1]
             b = labels[r:, c0 + c:c1 + c]
-            rows, cols = np.nonzero(on[:h - r, c0:c1] & on[r:, c0 + c:c1 + c] & (a != b))
+            rows, cols = np.nonzero(compact[:h - r, c0:c1] != compact[r:, c0 + c:c1 + c])
+            both = (a[rows, cols] >= 0) & (b[rows, cols] >= 0)
+            rows, cols = rows[both], cols[both]
             if not len(rows):
                 continue
             with np.errstate(invalid="ignore"):
