@@ -405,7 +405,8 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     rc = np.stack(np.divmod(order, labels.shape[1]), axis=1)
     pixels = [rc[starts[k]:starts[k + 1]] for k in range(n)]
     # Only the outline matters for nearest pixels; a subsample keeps the cost low.
-    trees = [cKDTree(p[:: max(1, len(p) // 400)]) for p in pixels]
+    outline = [p[:: max(1, len(p) // 400)].astype(np.float64) for p in pixels]
+    trees: dict[int, cKDTree] = {}  # built when a blob is first queried
     # Bounding boxes: a pair whose boxes are further apart than the gap has no pair of pixels
     # close enough, and needs no query.
     lo = np.array([p.min(axis=0) if len(p) else (np.inf, np.inf) for p in pixels])
@@ -418,16 +419,18 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
         return k
 
     for a in range(n):
-        pa = trees[a].data
+        pa = outline[a]
         for b in range(a + 1, n):
             apart = np.maximum(0, np.maximum(lo[b] - hi[a], lo[a] - hi[b]))
             if np.hypot(*apart) > config.merge_gap_pixels + 1:
                 continue
+            if b not in trees:
+                trees[b] = cKDTree(outline[b])
             dist, j = trees[b].query(pa, distance_upper_bound=config.merge_gap_pixels)
             m = int(np.argmin(dist))
             if not np.isfinite(dist[m]) or dist[m] < 2:
                 continue  # too far apart, or touching (then the crease test split them on purpose)
-            p0, p1 = pa[m].astype(int), trees[b].data[j[m]].astype(int)
+            p0, p1 = pa[m].astype(int), outline[b][j[m]].astype(int)
             z0, z1 = ranges[p0[0], p0[1]], ranges[p1[0], p1[1]]
             if not abs(z0 - z1) <= config.merge_depth:
                 continue
