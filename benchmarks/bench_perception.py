@@ -86,7 +86,7 @@ _CLUSTER_DONE = re.compile(r"\[done, ([0-9.eE+-]+) ms : (\d+) clusters\]")
 _NORMALS_DONE = re.compile(r"Computed normals in ([0-9.eE+-]+) ms")
 _DONE = re.compile(r"\[done, ([0-9.eE+-]+) ms")
 
-DESCRIBE_REST = "describe, rest (centroid, extent, grid subset)"
+DESCRIBE_REST = "describe, rest (centroid, grid subset)"
 PROCESS_REST = "process, rest (validity, heights above the table)"
 
 
@@ -282,7 +282,7 @@ def profile_ours(payloads: dict, repeats: int, codec) -> dict:
     timers = StepTimers()
     decode_cloud, features_message, _ = codec
     # Exclusive steps of a frame: with decode, encode and the two "rest" entries they add up to it.
-    top = ("plane (tracker.update)", "segmentation", "size filter", "walls", "VFH", "colour")
+    top = ("plane (tracker.update)", "segmentation", "size filter", "walls", "VFH", "colour", "table size")
     sub = []  # inclusive sub-steps of the segmentation (functions of segmentation.py)
     own_functions = [name for name, fn in inspect.getmembers(seg_module, inspect.isfunction)
                      if fn.__module__ == seg_module.__name__]
@@ -290,17 +290,22 @@ def profile_ours(payloads: dict, repeats: int, codec) -> dict:
     for payload in payloads.values():
         pipeline = PerceptionPipeline()
         run_frame(payload, pipeline, codec)  # first frame untimed: the tracked case is profiled
-        timers.wrap(pipeline.tracker, "update", "plane (tracker.update)")
-        for name in ("segment_organized", "segment_unorganized"):
+        for name in ("update", "update_columns"):  # organized clouds call update_columns
+            timers.wrap(pipeline.tracker, name, "plane (tracker.update)")
+        # The grid segmentation and its way back to full resolution (organized), or the voxels.
+        for name in ("segment_grid", "grid_members", "segment_unorganized"):
             timers.wrap(pipeline_module, name, "segmentation")
-        timers.wrap(pipeline_module, "size_filter", "size filter")
+        for name in ("size_filter", "sized_blobs", "within_limits"):
+            timers.wrap(pipeline_module, name, "size filter")
         if not timers.wrap(pipeline, "_remove_walls", "walls"):
             timers.wrap(pipeline_module, "find_walls", "walls")
         timers.wrap(pipeline_module, "compute_vfh", "VFH")
         timers.wrap(pipeline_module, "color_histogram", "colour")
+        timers.wrap(pipeline_module, "table_size", "table size")
         timers.wrap(pipeline, "_describe", "describe (incl. VFH, colour)")
         for name in own_functions:
-            if name not in ("segment_organized", "segment_unorganized", "size_filter"):
+            if name not in ("segment_grid", "grid_members", "segment_unorganized", "size_filter", "sized_blobs",
+                            "within_limits"):
                 if timers.wrap(seg_module, name, f"segmentation: {name}"):
                     sub.append(f"segmentation: {name}")
         for _ in range(repeats):
@@ -328,7 +333,8 @@ def profile_ours(payloads: dict, repeats: int, codec) -> dict:
     for which in (0, 1):
         med = timers.medians(which)
         describe = med.pop("describe (incl. VFH, colour)", 0.0)
-        med[DESCRIBE_REST] = max(0.0, describe - med.get("VFH", 0.0) - med.get("colour", 0.0))
+        med[DESCRIBE_REST] = max(0.0, describe - med.get("VFH", 0.0) - med.get("colour", 0.0)
+                                 - med.get("table size", 0.0))
         inside = sum(med.get(k, 0.0) for k in top) + med[DESCRIBE_REST]
         med[PROCESS_REST] = max(0.0, med["process"] - inside)
         out.append(med)
@@ -611,6 +617,7 @@ def report(args, use_tools: bool, missing: list[str], config, codec) -> int:
               f"of this thread):")
         print(f"  {'step':60s} {'wall':>8s} {'CPU':>8s}")
         order = ["decode", "plane (tracker.update)", "segmentation", "size filter", "walls", "VFH", "colour",
+                 "table size",
                  DESCRIBE_REST, PROCESS_REST, "encode"]
         for k in order:
             if k in wall_steps:

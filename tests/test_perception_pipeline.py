@@ -4,6 +4,10 @@ touch, unorganized clouds, colour histograms, descriptors, bad shapes."""
 
 from __future__ import annotations
 
+import hashlib
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -255,3 +259,35 @@ def test_real_scenes_count_and_locate_objects(shared_data: Path) -> None:
         table = np.flatnonzero((cloud.fields["label"] >= 1) & (cloud.fields["label"] <= 9))
         d = cloud.points[table] @ result.plane[:3] + result.plane[3]
         assert np.median(np.abs(d)) < 0.005, i
+
+
+
+def _digest(directory) -> str:
+    """Digest of every bit perceived in two mOSD scenes (``directory`` mosd-learn), each from a fresh
+    pipeline: the plane and each object's points and descriptors."""
+    digest = hashlib.sha256()
+    for scene in (0, 36):
+        cloud = read_pcd(Path(directory) / f"learn{scene}.pcd")
+        result = PerceptionPipeline().process(cloud.points, cloud.colors, cloud.width, cloud.height, cloud.origin)
+        digest.update(np.asarray(result.plane).tobytes())
+        for o in result.objects:
+            for part in (o.indices, o.centroid, o.extent, o.shape, o.color):
+                digest.update(np.ascontiguousarray(part).tobytes())
+    return digest.hexdigest()
+
+
+def test_the_same_cloud_gives_the_same_bits_in_every_process(shared_data: Path) -> None:
+    """The table's RANSAC draws from a seeded generator and the arithmetic does not depend on the
+    threads a process has: processes with one and with two BLAS/OpenMP threads and this one agree
+    to the last bit (a restarted service and the offline experiment see the same objects)."""
+    repo = Path(__file__).resolve().parents[1]
+    directory = str(shared_data / "mosd-learn")
+    digests = {_digest(directory)}
+    for threads in ("1", "2"):
+        env = dict(os.environ, PYTHONPATH=str(repo), OPENBLAS_NUM_THREADS=threads, OMP_NUM_THREADS=threads)
+        out = subprocess.run([sys.executable, "-c", "import sys; from tests.test_perception_pipeline import _digest; "
+                              "print(_digest(sys.argv[1]))", directory],
+                             capture_output=True, text=True, env=env, cwd=repo, timeout=300)
+        assert out.returncode == 0, out.stderr
+        digests.add(out.stdout.strip())
+    assert len(digests) == 1, digests

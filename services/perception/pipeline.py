@@ -33,9 +33,11 @@ class PipelineConfig:
     plane : PlaneConfig
     segmentation : SegmentationConfig
     plane_subsample : int
-        The table is searched and refit on every ``plane_subsample``-th valid point (a 640x480
-        frame still gives some 40000 points, far more than a plane needs); the height of every
-        point above it is then computed on all points.
+        The table of an unorganized cloud is searched and refit on every ``plane_subsample``-th
+        valid point; the height of every point above it is then computed on all points. An
+        organized cloud uses the valid points of the segmentation's grid instead (every
+        ``segmentation.stride``-th row and column: a quarter of a 640x480 frame at stride 2, some
+        45000 points, far more than a plane needs).
     vfh_max_points : int
         The VFH of a large object is computed on an evenly strided subset of this many grid
         points; the histogram barely changes and the cost stays bounded.

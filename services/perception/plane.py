@@ -1,7 +1,8 @@
 """The supporting plane (the tabletop), tracked across frames, and the walls beside it.
 
-The table is the major plane of the scene, found by RANSAC (Open3D ``segment_plane``) on a random
-subsample of the valid points, then refit by least squares on all its inliers. From the second frame
+The table is the major plane of the scene, found by RANSAC on a random subsample of the valid
+points (:func:`ransac_plane`: numpy, every draw from a seeded generator, so the same points give the
+same plane in every process), then refit by least squares on all its inliers. From the second frame
 on, the previous plane is the starting point: its inliers are collected in the new frame and the
 plane is refit on them; only when the previous plane no longer explains enough of the frame (the
 camera or the table moved) does the tracker fall back to a full RANSAC.
@@ -31,8 +32,10 @@ class PlaneConfig:
         RANSAC iterations of a full search. 200 finds a plane holding 30 % of the points with
         probability 1 - (1 - 0.3**3)**200 > 0.99.
     ransac_sample : int
-        Points drawn at random for a full search; the plane is then refit on all its inliers, so the
-        subsample only costs accuracy of the hypothesis, not of the result.
+        Points drawn at random for a full search: the hypotheses are planes through three of them
+        and are scored on them; the best one is then refit on all its inliers, so the subsample only
+        costs accuracy of the hypothesis, not of the result. 1000 points give a table holding 30 %
+        of the frame some 300 +- 15 inliers, enough to tell it from any other plane.
     min_points : int
         A plane with fewer inliers is no table ("no table" gives an empty object list).
     track_keep : float
