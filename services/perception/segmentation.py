@@ -411,6 +411,9 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     # close enough, and needs no query.
     lo = np.array([p.min(axis=0) if len(p) else (np.inf, np.inf) for p in pixels])
     hi = np.array([p.max(axis=0) if len(p) else (-np.inf, -np.inf) for p in pixels])
+    with np.errstate(invalid="ignore"):
+        apart = np.maximum(0, np.maximum(lo[None, :] - hi[:, None], lo[:, None] - hi[None, :]))
+    near = np.hypot(apart[..., 0], apart[..., 1]) <= config.merge_gap_pixels + 1
     parent = np.arange(n)
 
     def root(k):
@@ -420,10 +423,7 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
 
     for a in range(n):
         pa = outline[a]
-        for b in range(a + 1, n):
-            apart = np.maximum(0, np.maximum(lo[b] - hi[a], lo[a] - hi[b]))
-            if np.hypot(*apart) > config.merge_gap_pixels + 1:
-                continue
+        for b in np.flatnonzero(near[a, a + 1:]) + a + 1:
             if b not in trees:
                 trees[b] = cKDTree(outline[b])
             dist, j = trees[b].query(pa, distance_upper_bound=config.merge_gap_pixels)

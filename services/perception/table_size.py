@@ -154,11 +154,12 @@ def _neighbourhood_eigenvalues(xyz: np.ndarray, radius: float) -> tuple[np.ndarr
     own = np.arange(m)
     i = np.concatenate([pairs[:, 0], pairs[:, 1], own])
     j = np.concatenate([pairs[:, 1], pairs[:, 0], own])
-    x, y, z = xyz[0, j], xyz[1, j], xyz[2, j]
+    x, y, z = xyz
     n = np.bincount(i, minlength=m).astype(np.float64)
 
     def mean(w):
-        return np.bincount(i, weights=w, minlength=m) / n
+        """The ball mean of ``w`` (m,), a value per point: products are taken per point, once."""
+        return np.bincount(i, weights=w[j], minlength=m) / n
 
     mx, my, mz = mean(x), mean(y), mean(z)
     a, b, c = mean(x * x) - mx * mx, mean(y * y) - my * my, mean(z * z) - mz * mz
