@@ -18,8 +18,8 @@ import numpy as np
 from services.perception.color import N_BINS as COLOR_BINS
 from services.perception.color import color_histogram
 from services.perception.plane import PlaneConfig, PlaneTracker, find_walls, signed_distance
-from services.perception.segmentation import (SegmentationConfig, within_limits, grid_members,
-                                              segment_grid, segment_unorganized, size_filter, sized_blobs)
+from services.perception.segmentation import (SegmentationConfig, grid_members, planar, segment_grid,
+                                              segment_unorganized, size_filter, sized_blobs, within_limits)
 from services.perception.table_size import table_size
 from services.perception.vfh import VFH_SIZE, compute_vfh
 
@@ -174,7 +174,7 @@ class PerceptionPipeline:
         """
         cfg = self.config
         s = max(1, int(cfg.segmentation.stride))
-        grid = np.ascontiguousarray(points.reshape(height, width, 3)[::s, ::s])
+        grid = planar(points.reshape(height, width, 3)[::s, ::s])
         gx, gy, gz = grid[..., 0], grid[..., 1], grid[..., 2]
         valid = np.isfinite(gx) & np.isfinite(gy) & np.isfinite(gz)
         if np.count_nonzero(valid) < cfg.plane.min_points:
