@@ -150,17 +150,32 @@ def _sq_dist(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return _dot(d, d)
 
 
+def planar(image: np.ndarray) -> np.ndarray:
+    """``image`` (..., 3) with each channel stored contiguously (the same shape, a view).
+
+    numpy works on the whole array in memory order and keeps that order in its results, so the
+    elementwise steps cost the same, while every per-channel access (``_dot``, the filters, a
+    coordinate's column) reads contiguous memory instead of every third value.
+    """
+    return np.moveaxis(np.ascontiguousarray(np.moveaxis(image, -1, 0)), 0, -1)
+
+
+def _isfinite3(image: np.ndarray) -> np.ndarray:
+    """Where all three channels of ``image`` (..., 3) are finite."""
+    return np.isfinite(image[..., 0]) & np.isfinite(image[..., 1]) & np.isfinite(image[..., 2])
+
+
 def _nan_box_filter(image: np.ndarray, valid: np.ndarray, width: int) -> np.ndarray:
     """Mean of the valid neighbours in a ``width`` box, per channel; NaN where invalid."""
     weight = ndimage.uniform_filter(valid.astype(np.float32), width, mode="constant")
-    filled = np.where(valid[..., None], image, 0.0).astype(np.float32)
-    out = np.empty_like(filled)
+    out = np.empty((3, *valid.shape), dtype=np.float32)
     for ch in range(3):
-        out[..., ch] = ndimage.uniform_filter(filled[..., ch], width, mode="constant")
+        filled = np.where(valid, image[..., ch], np.float32(0.0)).astype(np.float32, copy=False)
+        ndimage.uniform_filter(filled, width, mode="constant", output=out[ch])
     with np.errstate(invalid="ignore", divide="ignore"):
-        out /= weight[..., None]
-    out[~valid] = np.nan
-    return out
+        out /= weight
+    np.copyto(out, np.float32(np.nan), where=~valid)
+    return np.moveaxis(out, 0, -1)
 
 
 def grid_normals(grid: np.ndarray, viewpoint, smoothing: int, step: int):
@@ -179,22 +194,28 @@ def grid_normals(grid: np.ndarray, viewpoint, smoothing: int, step: int):
     Returns
     -------
     normals : ndarray of float32, shape (H, W, 3)
-        Unit normals towards the viewpoint, NaN where undefined.
+        Unit normals towards the viewpoint, NaN where undefined (channels stored apart, see
+        :func:`planar`).
     smoothed : ndarray of float32, shape (H, W, 3)
         The smoothed points.
     """
-    valid = np.isfinite(grid).all(axis=-1)
-    smoothed = _nan_box_filter(grid, valid, smoothing) if smoothing > 1 else grid.astype(np.float32)
+    valid = _isfinite3(grid)
+    smoothed = _nan_box_filter(grid, valid, smoothing) if smoothing > 1 else planar(grid.astype(np.float32))
     dx = np.full_like(smoothed, np.nan)
     dy = np.full_like(smoothed, np.nan)
     dx[:, step:-step] = smoothed[:, 2 * step:] - smoothed[:, :-2 * step]
     dy[step:-step, :] = smoothed[2 * step:, :] - smoothed[:-2 * step, :]
-    normals = np.cross(dx, dy)
+    # dx x dy, written out per channel (the products and differences of np.cross).
+    normals = np.empty((3, *valid.shape), dtype=np.float32)
+    normals[0] = dx[..., 1] * dy[..., 2] - dx[..., 2] * dy[..., 1]
+    normals[1] = dx[..., 2] * dy[..., 0] - dx[..., 0] * dy[..., 2]
+    normals[2] = dx[..., 0] * dy[..., 1] - dx[..., 1] * dy[..., 0]
+    normals = np.moveaxis(normals, 0, -1)
     with np.errstate(invalid="ignore", divide="ignore"):
         normals /= np.sqrt(_dot(normals, normals))[..., None]
     to_view = np.asarray(viewpoint, dtype=np.float32) - smoothed
     flip = _dot(normals, to_view) < 0
-    normals[flip] *= -1
+    np.negative(normals, out=normals, where=flip[..., None])
     return normals, smoothed
 
 
@@ -229,31 +250,26 @@ def _grid_components(grid: np.ndarray, mask: np.ndarray, ranges: np.ndarray,
                      config: SegmentationConfig) -> np.ndarray:
     """Connected components of ``mask`` over 4-neighbours closer than the range-dependent limit.
 
-    ``ranges`` (H, W) is each point's distance to the sensor.
+    ``ranges`` (H, W) is each point's distance to the sensor. Labels are numbered in the raster
+    order of each component's first pixel, -1 outside ``mask``.
+
+    The graph is drawn into an image of twice the size, pixel (r, c) at (2r, 2c) and the edge
+    between two neighbours on the pixel between them, set when the two are close enough; the
+    components of that image (scipy's ``ndimage.label``, 4-connected) are those of the graph, in
+    the same order (a component's first pixel in raster order is always one of its nodes).
     """
     h, w, _ = grid.shape
-    flat = grid.reshape(-1, 3)
-    flat_mask = mask.ravel()
-    idx = np.flatnonzero(flat_mask)
-    node = np.full(h * w, -1, dtype=np.int64)
-    node[idx] = np.arange(len(idx))
-    rows, cols = [], []
-    for off, inside in ((1, (idx % w) < w - 1), (w, idx < (h - 1) * w)):
-        a = idx[inside]
-        b = a + off
-        keep = flat_mask[b]
-        a, b = a[keep], b[keep]
-        z = ranges.ravel()[a]
-        limit = config.distance_near + config.distance_quadratic * z * z
-        near = _sq_dist(flat[a], flat[b]) < limit * limit
-        rows.append(node[a[near]])
-        cols.append(node[b[near]])
-    rows, cols = np.concatenate(rows), np.concatenate(cols)
-    graph = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(len(idx), len(idx)))
-    _, labels = connected_components(graph, directed=False)
-    out = np.full(h * w, -1, dtype=np.int64)
-    out[idx] = labels
-    return out.reshape(h, w)
+    limit = config.distance_near + config.distance_quadratic * ranges * ranges
+    up = np.zeros((2 * h - 1, 2 * w - 1), dtype=bool)
+    up[::2, ::2] = mask
+    with np.errstate(invalid="ignore"):
+        # The limit of the first pixel of each pair (left, top), as the pair list had it.
+        across = _sq_dist(grid[:, :-1], grid[:, 1:]) < limit[:, :-1] * limit[:, :-1]
+        down = _sq_dist(grid[:-1], grid[1:]) < limit[:-1] * limit[:-1]
+    up[::2, 1::2] = mask[:, :-1] & mask[:, 1:] & across
+    up[1::2, ::2] = mask[:-1] & mask[1:] & down
+    labels, _ = ndimage.label(up)
+    return labels[::2, ::2].astype(np.int64) - 1
 
 
 def _relabel(labels: np.ndarray, keep: np.ndarray) -> np.ndarray:
@@ -308,19 +324,22 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
         return labels
     h, w = labels.shape
     pair_keys = []
+    compact = labels.astype(np.int32)  # half the memory to compare, twelve times
     for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
         for k in range(1, config.contact_pixels + 1):
             r, c = dr * k, dc * k
             c0, c1 = max(0, -c), w - max(0, c)  # columns of the first pixel of each pair
             a = labels[:h - r, c0:c1]
             b = labels[r:, c0 + c:c1 + c]
-            touch = (a >= 0) & (b >= 0) & (a != b)
-            if not touch.any():
+            rows, cols = np.nonzero(compact[:h - r, c0:c1] != compact[r:, c0 + c:c1 + c])
+            both = (a[rows, cols] >= 0) & (b[rows, cols] >= 0)
+            rows, cols = rows[both], cols[both]
+            if not len(rows):
                 continue
             with np.errstate(invalid="ignore"):
-                gap = grid[:h - r, c0:c1][touch] - grid[r:, c0 + c:c1 + c][touch]
+                gap = grid[rows, cols + c0] - grid[rows + r, cols + c0 + c]
                 near = _dot(gap, gap) < config.assign_distance ** 2
-            la, lb = a[touch][near], b[touch][near]
+            la, lb = a[rows[near], cols[near]], b[rows[near], cols[near]]
             pair_keys.append(np.minimum(la, lb) * n + np.maximum(la, lb))
     if not pair_keys:
         return labels
@@ -330,12 +349,19 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
         return labels
     flat = labels.ravel()
     labelled = flat >= 0
-    hists = label_histograms(color_bins(colors[labelled], MERGE_HUES), flat[labelled], n, MERGE_BINS)
-    if heights is not None:
-        tops = ndimage.maximum(np.nan_to_num(heights, nan=-np.inf), labels, index=np.arange(n))
-    else:
-        tops = np.zeros(n)
     sizes = np.bincount(flat[labelled], minlength=n)
+    # Colours only of the blobs in a contact the loop below looks at (the others' stay zero).
+    involved = np.zeros(n, dtype=bool)
+    for (x, y), count in contacts.items():
+        if count >= config.part_contact:
+            involved[x] = involved[y] = True
+    pick = np.flatnonzero(labelled)
+    pick = pick[involved[flat[pick]]]
+    hists = label_histograms(color_bins(colors[pick], MERGE_HUES), flat[pick], n, MERGE_BINS)
+    tops = np.zeros(n)
+    if heights is not None:
+        tops = np.full(n, -np.inf)
+        np.maximum.at(tops, flat[labelled], np.nan_to_num(heights.ravel()[labelled], nan=-np.inf))
     parent = np.arange(n)
 
     def root(k):
@@ -372,9 +398,22 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     n = int(labels.max()) + 1
     if n < 2:
         return labels
-    pixels = [np.argwhere(labels == k) for k in range(n)]
+    # Each blob's pixels (row, column) in row-major order, as np.argwhere(labels == k) gives them.
+    where = np.flatnonzero(labels >= 0)
+    order = where[np.argsort(labels.ravel()[where], kind="stable")]
+    starts = np.r_[0, np.cumsum(np.bincount(labels.ravel()[where], minlength=n))]
+    rc = np.stack(np.divmod(order, labels.shape[1]), axis=1)
+    pixels = [rc[starts[k]:starts[k + 1]] for k in range(n)]
     # Only the outline matters for nearest pixels; a subsample keeps the cost low.
-    trees = [cKDTree(p[:: max(1, len(p) // 400)]) for p in pixels]
+    outline = [p[:: max(1, len(p) // 400)].astype(np.float64) for p in pixels]
+    trees: dict[int, cKDTree] = {}  # built when a blob is first queried
+    # Bounding boxes: a pair whose boxes are further apart than the gap has no pair of pixels
+    # close enough, and needs no query.
+    lo = np.array([p.min(axis=0) if len(p) else (np.inf, np.inf) for p in pixels])
+    hi = np.array([p.max(axis=0) if len(p) else (-np.inf, -np.inf) for p in pixels])
+    with np.errstate(invalid="ignore"):
+        apart = np.maximum(0, np.maximum(lo[None, :] - hi[:, None], lo[:, None] - hi[None, :]))
+    near = np.hypot(apart[..., 0], apart[..., 1]) <= config.merge_gap_pixels + 1
     parent = np.arange(n)
 
     def root(k):
@@ -383,13 +422,15 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
         return k
 
     for a in range(n):
-        pa = trees[a].data
-        for b in range(a + 1, n):
+        pa = outline[a]
+        for b in np.flatnonzero(near[a, a + 1:]) + a + 1:
+            if b not in trees:
+                trees[b] = cKDTree(outline[b])
             dist, j = trees[b].query(pa, distance_upper_bound=config.merge_gap_pixels)
             m = int(np.argmin(dist))
             if not np.isfinite(dist[m]) or dist[m] < 2:
                 continue  # too far apart, or touching (then the crease test split them on purpose)
-            p0, p1 = pa[m].astype(int), trees[b].data[j[m]].astype(int)
+            p0, p1 = pa[m].astype(int), outline[b][j[m]].astype(int)
             z0, z1 = ranges[p0[0], p0[1]], ranges[p1[0], p1[1]]
             if not abs(z0 - z1) <= config.merge_depth:
                 continue
@@ -410,94 +451,128 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     return lut[labels]
 
 
-def segment_organized(points: np.ndarray, candidate: np.ndarray, width: int, height: int,
-                      viewpoint, config: SegmentationConfig, colors: np.ndarray | None = None,
-                      plane: np.ndarray | None = None):
-    """Segment the candidate (above-table) points of an organized cloud.
+def segment_grid(grid: np.ndarray, candidate: np.ndarray, viewpoint, config: SegmentationConfig,
+                 colors: np.ndarray | None = None, heights: np.ndarray | None = None):
+    """Segment the candidate (above-table) pixels of an organized cloud's grid.
+
+    Parameters
+    ----------
+    grid : ndarray of float32, shape (gh, gw, 3), metres
+        The cloud's points at every ``config.stride``-th row and column, NaN where invalid.
+    candidate : ndarray of bool, shape (gh, gw)
+        Grid pixels that may belong to objects (valid, above the table).
+    viewpoint : array-like of shape (3,)
+    config : SegmentationConfig
+    colors : ndarray of uint8, shape (gh, gw, 3), or None
+        RGB of the grid pixels; when given, touching blobs of the same colour are joined.
+    heights : ndarray of float32, shape (gh, gw), or None
+        Height of each grid point above the table (metres, NaN where invalid); when given, the
+        colour merge only joins blobs whose tops are level (see :func:`merge_same_colour_neighbours`).
+
+    Returns
+    -------
+    labels : ndarray of int64, shape (gh, gw)
+        Object index per grid pixel, -1 for none (size limits not applied yet).
+    normals : ndarray of float32, shape (gh, gw, 3)
+        Grid normals (towards the viewpoint), NaN outside the candidates' window; used by the
+        shape descriptor.
+    """
+    gh, gw = candidate.shape
+    grid_labels = np.full((gh, gw), -1, dtype=np.int64)
+    grid_normals_out = np.full((gh, gw, 3), np.nan, dtype=np.float32)
+    rows_any, cols_any = np.flatnonzero(candidate.any(axis=1)), np.flatnonzero(candidate.any(axis=0))
+    if not len(rows_any):
+        return grid_labels, grid_normals_out
+    # Work only on the window around the candidates (plus what the filters reach): the objects
+    # cover a small part of the image, and every step below is per pixel.
+    margin = config.smoothing + config.normal_step + config.offset + 2
+    r0, r1 = max(0, rows_any[0] - margin), min(gh, rows_any[-1] + margin + 1)
+    c0, c1 = max(0, cols_any[0] - margin), min(gw, cols_any[-1] + margin + 1)
+    window = planar(grid[r0:r1, c0:c1])
+    cand = candidate[r0:r1, c0:c1]
+    normals, smoothed = grid_normals(window, viewpoint, config.smoothing, config.normal_step)
+    boundary = crease_boundary(normals, smoothed, config)
+    core = cand & ~boundary
+    # Distances to the sensor: depth noise and occlusion are about range, whatever the frame.
+    ranges = np.sqrt(_sq_dist(window, np.asarray(viewpoint, dtype=np.float32)))
+    labels = _grid_components(window, core, ranges, config)
+    counts = np.bincount(labels[labels >= 0], minlength=1)
+    labels = _relabel(labels, counts >= config.min_core)
+    if labels.max() >= 0:
+        # Boundary (and small-blob) pixels go to the nearest kept blob, if close in 3D.
+        dist, (ri, ci) = ndimage.distance_transform_edt(labels < 0, return_indices=True)
+        nearest = labels[ri, ci]
+        with np.errstate(invalid="ignore"):
+            give = cand & (labels < 0) & (nearest >= 0) & (dist <= config.assign_pixels)
+            give[give] = _sq_dist(window[give], window[ri[give], ci[give]]) < config.assign_distance ** 2
+        labels[give] = nearest[give]
+        labels = merge_occluded_parts(ranges, labels, config)
+        if colors is not None:
+            window_colors = colors[r0:r1, c0:c1].reshape(-1, 3)
+            window_heights = None if heights is None else heights[r0:r1, c0:c1]
+            labels = merge_same_colour_neighbours(window, window_colors, labels, config, window_heights)
+    grid_labels[r0:r1, c0:c1] = labels
+    grid_normals_out[r0:r1, c0:c1] = normals
+    return grid_labels, grid_normals_out
+
+
+def grid_members(points: np.ndarray, width: int, height: int, grid: np.ndarray, labels: np.ndarray,
+                 plane: np.ndarray, config: SegmentationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Back to full resolution: the cloud's points in each labelled grid cell.
+
+    A pixel of the cloud takes its grid cell's label when it is a candidate (more than
+    ``config.min_height`` above the table) and lies on the same surface as the cell's sampled
+    point (within ``config.assign_distance``). Only the pixels of labelled cells are looked at.
 
     Parameters
     ----------
     points : ndarray of float32, shape (height * width, 3), metres
-        Row-major, NaN for invalid pixels.
-    candidate : ndarray of bool, shape (height * width,)
-        Points that may belong to objects (valid, above the table, not on a wall).
     width, height : int
-    viewpoint : array-like of shape (3,)
+    grid : ndarray of float32, shape (gh, gw, 3)
+        ``points`` at every ``config.stride``-th row and column.
+    labels : ndarray of int, shape (gh, gw)
+        Grid labels (-1 none), from :func:`segment_grid`.
+    plane : ndarray of shape (4,)
+        The table, unit normal towards the sensor.
     config : SegmentationConfig
-    colors : ndarray of uint8, shape (height * width, 3), or None
-        RGB; when given, touching blobs of the same colour are joined.
-    plane : ndarray of shape (4,) or None
-        The table (unit normal upwards); when given, the colour merge only joins blobs whose tops
-        are level (see :func:`merge_same_colour_neighbours`).
 
     Returns
     -------
-    labels : ndarray of int64, shape (height * width,)
-        Object index per point, -1 for none (size limits not applied yet).
-    normals : ndarray of float32, shape (height * width, 3)
-        Grid normals (towards the viewpoint) at the sampled pixels, NaN elsewhere; used by the
-        shape descriptor.
-    sampled : ndarray of bool, shape (height * width,)
-        The pixels of the grid.
+    index : ndarray of int64, shape (M,)
+        The labelled points' indices in ``points``, by label and ascending within a label.
+    label : ndarray of int64, shape (M,)
+        Their labels.
     """
     s = max(1, int(config.stride))
-    image = points.reshape(height, width, 3)
-    full_grid = image[::s, ::s]
-    full_cand = candidate.reshape(height, width)[::s, ::s]
-    gh, gw = full_cand.shape
-    grid_labels = np.full((gh, gw), -1, dtype=np.int64)
-    grid_normals_out = np.full((gh, gw, 3), np.nan, dtype=np.float32)
-    rows_any, cols_any = np.flatnonzero(full_cand.any(axis=1)), np.flatnonzero(full_cand.any(axis=0))
-    if len(rows_any):
-        # Work only on the window around the candidates (plus what the filters reach): the
-        # objects cover a small part of the image, and every step below is per pixel.
-        margin = config.smoothing + config.normal_step + config.offset + 2
-        r0, r1 = max(0, rows_any[0] - margin), min(gh, rows_any[-1] + margin + 1)
-        c0, c1 = max(0, cols_any[0] - margin), min(gw, cols_any[-1] + margin + 1)
-        grid = np.ascontiguousarray(full_grid[r0:r1, c0:c1])
-        cand_grid = full_cand[r0:r1, c0:c1]
-        normals, smoothed = grid_normals(grid, viewpoint, config.smoothing, config.normal_step)
-        boundary = crease_boundary(normals, smoothed, config)
-        core = cand_grid & ~boundary
-        # Distances to the sensor: depth noise and occlusion are about range, whatever the frame.
-        ranges = np.sqrt(_sq_dist(grid, np.asarray(viewpoint, dtype=np.float32)))
-        labels = _grid_components(grid, core, ranges, config)
-        counts = np.bincount(labels[labels >= 0], minlength=1)
-        labels = _relabel(labels, counts >= config.min_core)
-        if labels.max() >= 0:
-            # Boundary (and small-blob) pixels go to the nearest kept blob, if close in 3D.
-            dist, (ri, ci) = ndimage.distance_transform_edt(labels < 0, return_indices=True)
-            nearest = labels[ri, ci]
-            with np.errstate(invalid="ignore"):
-                give = cand_grid & (labels < 0) & (nearest >= 0) & (dist <= config.assign_pixels)
-                give[give] = _sq_dist(grid[give], grid[ri[give], ci[give]]) < config.assign_distance ** 2
-            labels[give] = nearest[give]
-            labels = merge_occluded_parts(ranges, labels, config)
-            if colors is not None:
-                grid_colors = colors.reshape(height, width, 3)[::s, ::s][r0:r1, c0:c1].reshape(-1, 3)
-                heights = None if plane is None else signed_distance(grid, plane)
-                labels = merge_same_colour_neighbours(grid, grid_colors, labels, config, heights)
-        grid_labels[r0:r1, c0:c1] = labels
-        grid_normals_out[r0:r1, c0:c1] = normals
-    labels, grid = grid_labels, full_grid
-
-    # Back to full resolution: every candidate pixel takes its grid cell's label when it lies on
-    # the same surface (close to the cell's sampled point).
-    full = np.full(height * width, -1, dtype=np.int64)
-    idx = np.flatnonzero(candidate)
-    cell_r, cell_c = (idx // width) // s, (idx % width) // s
+    cell_r, cell_c = np.nonzero(labels >= 0)
     cell_labels = labels[cell_r, cell_c]
-    labelled = cell_labels >= 0
-    idx, cell_r, cell_c, cell_labels = idx[labelled], cell_r[labelled], cell_c[labelled], cell_labels[labelled]
+    cell_points = grid[cell_r, cell_c]
+    # The s x s pixels of each cell, in row-major order of the image.
+    dr, dc = np.divmod(np.arange(s * s), s)
+    rows = (cell_r * s)[:, None] + dr
+    cols = (cell_c * s)[:, None] + dc
+    cell = np.broadcast_to(np.arange(len(cell_r))[:, None], rows.shape)
+    index = rows * width + cols
+    if height % s or width % s:  # cells on the last row or column may be cut by the border
+        inside = (rows < height) & (cols < width)
+        index, cell, rows = index[inside], cell[inside], rows[inside]
+    else:
+        index, cell, rows = index.ravel(), cell.ravel(), rows.ravel()
+    # Per coordinate (contiguous columns), the same arithmetic as signed_distance and _sq_dist.
+    p = [points[:, k][index] for k in range(3)]
+    q = [cell_points[:, k][cell] for k in range(3)]
+    a, b, c, d = (np.float32(v) for v in plane)
+    gap = [p[k] - q[k] for k in range(3)]
     with np.errstate(invalid="ignore"):
-        same = _sq_dist(np.take(points, idx, axis=0), grid[cell_r, cell_c]) < config.assign_distance ** 2
-    full[idx[same]] = cell_labels[same]
-
-    sampled = np.zeros((height, width), dtype=bool)
-    sampled[::s, ::s] = True
-    full_normals = np.full((height, width, 3), np.nan, dtype=np.float32)
-    full_normals[::s, ::s] = grid_normals_out
-    return full, full_normals.reshape(-1, 3), sampled.ravel()
+        keep = (p[0] * a + p[1] * b + p[2] * c + d > config.min_height) & \
+            (gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2] < config.assign_distance ** 2)
+    index, label, rows = index[keep], cell_labels[cell[keep]], rows[keep]
+    # Cells come row-major, so the pixels of one image row are in ascending order already: a
+    # stable sort by row, then by label, orders them (small integers: numpy's radix sort).
+    order = np.argsort(rows.astype(np.int16 if height < 2**15 else np.int64), kind="stable")
+    index, label = index[order], label[order]
+    order = np.argsort(label.astype(np.int16 if len(cell_r) < 2**15 else np.int64), kind="stable")
+    return index[order], label[order]
 
 
 # --------------------------------------------------------------------------- unorganized clouds
@@ -569,18 +644,36 @@ def size_filter(points: np.ndarray, labels: np.ndarray, config: SegmentationConf
     objects : list of ndarray of int64
     """
     labelled = np.flatnonzero(labels >= 0)
-    if len(labelled) == 0:
-        return []
     order = labelled[np.argsort(labels[labelled], kind="stable")]
-    sorted_labels = labels[order]
-    starts = np.flatnonzero(np.r_[True, sorted_labels[1:] != sorted_labels[:-1]])
-    sizes = np.diff(np.r_[starts, len(order)])
+    return sized_blobs(points, order, labels[order], config)
+
+
+def sized_blobs(points: np.ndarray, index: np.ndarray, label: np.ndarray,
+                config: SegmentationConfig) -> list[np.ndarray]:
+    """:func:`size_filter` of labelled points given as ``index`` (M,) and ``label`` (M,), sorted by label.
+
+    Returns
+    -------
+    objects : list of ndarray of int64
+        The ``index`` entries of each label within the size limits, largest first.
+    """
+    if len(index) == 0:
+        return []
+    starts = np.flatnonzero(np.r_[True, label[1:] != label[:-1]])
+    return within_limits(points, [index[a:b] for a, b in zip(starts, np.r_[starts[1:], len(index)])], config)
+
+
+def within_limits(points: np.ndarray, blobs: list[np.ndarray], config: SegmentationConfig) -> list[np.ndarray]:
+    """The ``blobs`` (point index arrays) within the size limits, largest first (stable)."""
+    if not blobs:
+        return []
+    sizes = np.array([len(b) for b in blobs])
+    order = np.concatenate(blobs)
+    starts = np.r_[0, np.cumsum(sizes)[:-1]]
     # Per-blob extents in one pass: columns made contiguous, then max/min by segment.
     cols = np.take(points, order, axis=0).T.copy()
     side = np.max(np.maximum.reduceat(cols, starts, axis=1) - np.minimum.reduceat(cols, starts, axis=1), axis=0)
-    objects = []
-    for start, size, extent in zip(starts, sizes, side):
-        if config.min_points <= size <= config.max_points and config.min_size <= extent <= config.max_size:
-            objects.append(order[start:start + size])
+    objects = [b for b, size, extent in zip(blobs, sizes, side)
+               if config.min_points <= size <= config.max_points and config.min_size <= extent <= config.max_size]
     objects.sort(key=len, reverse=True)
     return objects

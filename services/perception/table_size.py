@@ -26,8 +26,7 @@ its points.
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
-from scipy.spatial import ConvexHull, QhullError
+from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 ORIENTATION_STEP = np.deg2rad(0.25)
 """Radians between the rectangle orientations tried."""
@@ -62,7 +61,8 @@ def plane_basis(normal: np.ndarray) -> np.ndarray:
 def min_area_rectangle(xy: np.ndarray) -> np.ndarray:
     """Sides (long, short) of the minimum-area rectangle around 2-D points ``xy`` (n, 2), metres."""
     try:
-        hull = xy[ConvexHull(xy).vertices]
+        outer = xy[_outside_octagon(xy)]
+        hull = outer[ConvexHull(outer).vertices]
     except (QhullError, ValueError):
         # Collinear or too few points: the extent along the principal axis, no width.
         centred = xy - xy.mean(axis=0)
@@ -81,6 +81,28 @@ def min_area_rectangle(xy: np.ndarray) -> np.ndarray:
     w, l = np.ptp(u, axis=0), np.ptp(v, axis=0)
     k = int(np.argmin(w * l))
     return np.array([max(w[k], l[k]), min(w[k], l[k])])
+
+
+def _outside_octagon(xy: np.ndarray) -> np.ndarray:
+    """The points of ``xy`` (n, 2) that may be vertices of their convex hull (Akl & Toussaint 1978).
+
+    The points extreme in eight directions (every 45 degrees) span a convex polygon inside the
+    hull; a point strictly inside it is no hull vertex. The hull of the rest is the same, found
+    on a fraction of the points.
+    """
+    x, y = xy[:, 0], xy[:, 1]
+    s, d = x + y, x - y
+    extreme = [np.argmax(x), np.argmax(s), np.argmax(y), np.argmin(d),
+               np.argmin(x), np.argmin(s), np.argmin(y), np.argmax(d)]  # counter-clockwise
+    corners = xy[extreme]
+    keep = np.zeros(len(xy), dtype=bool)
+    keep[extreme] = True
+    inside = np.ones(len(xy), dtype=bool)
+    for (ax, ay), (bx, by) in zip(corners, np.roll(corners, -1, axis=0)):
+        if ax == bx and ay == by:
+            continue
+        inside &= (bx - ax) * (y - ay) - (by - ay) * (x - ax) > 0
+    return keep | ~inside
 
 
 def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: float = THIN_LINEARITY,
@@ -110,14 +132,48 @@ def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: f
     _, voxel_of, count = np.unique((cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2],
                                    return_inverse=True, return_counts=True)
     voxel_of = voxel_of.ravel()
-    centroid = np.zeros((len(count), 3))
-    np.add.at(centroid, voxel_of, p)
-    centroid /= count[:, None]
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centroid))
-    cloud.estimate_covariances(o3d.geometry.KDTreeSearchParamRadius(radius))
-    l = np.linalg.eigvalsh(np.asarray(cloud.covariances))  # ascending: l3, l2, l1
-    line = (l[:, 2] - l[:, 1]) > linearity * np.maximum(l[:, 2], 1e-18)
+    m = len(count)
+    centroid = np.stack([np.bincount(voxel_of, weights=p[:, k], minlength=m) for k in range(3)])
+    centroid /= count
+    l2, l1 = _neighbourhood_eigenvalues(centroid, radius)
+    line = (l1 - l2) > linearity * np.maximum(l1, 1e-18)
     return line[voxel_of]
+
+
+def _neighbourhood_eigenvalues(xyz: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The two largest eigenvalues (l2, l1) of the covariance of each point's ``radius`` ball.
+
+    ``xyz`` (3, m) are the points' coordinates (metres); a ball holds the points closer than
+    ``radius``, the point itself included; the covariance is the ball's raw second moments minus
+    the product of its means, as Open3D's ``estimate_covariances``. The pairs come from scipy's
+    k-d tree and the moments from sums over them (one thread, no OpenMP pool to wait for on a busy
+    machine); the eigenvalues of the symmetric 3x3 matrices in closed form (Smith 1961).
+    """
+    m = xyz.shape[1]
+    pairs = cKDTree(xyz.T).query_pairs(radius, output_type="ndarray")
+    own = np.arange(m)
+    i = np.concatenate([pairs[:, 0], pairs[:, 1], own])
+    j = np.concatenate([pairs[:, 1], pairs[:, 0], own])
+    x, y, z = xyz
+    n = np.bincount(i, minlength=m).astype(np.float64)
+
+    def mean(w):
+        """The ball mean of ``w`` (m,), a value per point: products are taken per point, once."""
+        return np.bincount(i, weights=w[j], minlength=m) / n
+
+    mx, my, mz = mean(x), mean(y), mean(z)
+    a, b, c = mean(x * x) - mx * mx, mean(y * y) - my * my, mean(z * z) - mz * mz
+    d, e, f = mean(x * y) - mx * my, mean(y * z) - my * mz, mean(x * z) - mx * mz
+    q = (a + b + c) / 3.0
+    off = d * d + e * e + f * f
+    p = np.sqrt(((a - q) ** 2 + (b - q) ** 2 + (c - q) ** 2 + 2.0 * off) / 6.0)
+    inv = np.divide(1.0, p, out=np.zeros_like(p), where=p > 0)
+    a, b, c, d, e, f = (a - q) * inv, (b - q) * inv, (c - q) * inv, d * inv, e * inv, f * inv
+    half_det = (a * (b * c - e * e) - d * (d * c - e * f) + f * (d * e - b * f)) / 2.0
+    phi = np.arccos(np.clip(half_det, -1.0, 1.0)) / 3.0
+    l1 = q + 2.0 * p * np.cos(phi)
+    l3 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    return 3.0 * q - l1 - l3, l1
 
 
 def table_size(points: np.ndarray, plane: np.ndarray, ignore_thin_parts: bool = True) -> np.ndarray:
