@@ -41,10 +41,18 @@ quirks included:
 - the arithmetic is single precision in Eigen's SSE order (sequential float
   sums for the centroids, ``(x*x + z*z) + y*y`` for 4-D dot products, bins
   grown by repeated float addition), so that no point lands in a different
-  bin than in PCL.
+  bin than in PCL;
+- ``acosf`` (the pair swap) and ``atan2f`` (f1) are the C library's: numpy's
+  float32 ``arccos``/``arctan2`` use SIMD code on AVX-512 CPUs that differs from
+  glibc by up to 3 ulp, enough to move a value lying on a bin edge (or a near
+  tie of the swap) to the other side. numpy's value is kept where a few ulp
+  cannot matter and the C function is called for the rest.
 """
 
 from __future__ import annotations
+
+import ctypes
+import ctypes.util
 
 import numpy as np
 
@@ -215,6 +223,47 @@ def _float_histograms(indices, n_bins: int, incr: np.float32) -> list:
     return [table[c] for c in counts]
 
 
+# The C library PCL's features library calls acosf/atan2f from (glibc on Linux).
+_LIBM = ctypes.CDLL(ctypes.util.find_library("m") or "libm.so.6")
+_LIBM.acosf.restype = ctypes.c_float
+_LIBM.acosf.argtypes = [ctypes.c_float]
+_LIBM.atan2f.restype = ctypes.c_float
+_LIBM.atan2f.argtypes = [ctypes.c_float, ctypes.c_float]
+# numpy's float32 SIMD acos/atan2 are within 4 ulp of glibc's (measured: at most
+# 3 over 1.2 M atan2 and 2.5 M acos values of 112 mOSD objects); 16 leaves room.
+_ULP_MARGIN = 16
+
+
+def _libm_acosf(x: np.ndarray) -> np.ndarray:
+    """C ``acosf`` elementwise (float32 in, float32 out)."""
+    return np.array([_LIBM.acosf(float(v)) for v in x], dtype=_F32)
+
+
+def _libm_atan2f(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """C ``atan2f`` elementwise (float32 in, float32 out)."""
+    return np.array([_LIBM.atan2f(float(a), float(b)) for a, b in zip(y, x)], dtype=_F32)
+
+
+def _pcl_swap(angle1: np.ndarray, angle2: np.ndarray) -> np.ndarray:
+    """``acosf(|angle1|) > acosf(|angle2|)`` as PCL decides it, shape (N,) bool."""
+    acos1, acos2 = np.arccos(np.abs(angle1)), np.arccos(np.abs(angle2))
+    swap = acos1 > acos2
+    close = np.abs(acos1 - acos2) <= _ULP_MARGIN * np.spacing(np.maximum(acos1, acos2))
+    if close.any():
+        swap[close] = _libm_acosf(np.abs(angle1[close])) > _libm_acosf(np.abs(angle2[close]))
+    return swap
+
+
+def _pcl_atan2_bin_index(y: np.ndarray, x: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
+    """``atan2f(y, x)`` and its bin, with glibc's value wherever a few ulp could change the bin."""
+    f = np.arctan2(y, x)
+    step = _ULP_MARGIN * np.abs(np.spacing(f))
+    near_edge = _pcl_bin_index(f - step, n_bins) != _pcl_bin_index(f + step, n_bins)
+    if near_edge.any():
+        f[near_edge] = _libm_atan2f(y[near_edge], x[near_edge])
+    return f, _pcl_bin_index(f, n_bins)
+
+
 def _pcl_bin_index(f: np.ndarray, n_bins: int) -> np.ndarray:
     """PCL's ``floor(n_bins * ((f + M_PI) * d_pi_))`` in double, clamped; NaN -> 0.
 
@@ -252,7 +301,7 @@ def _vfh_pcl(p: np.ndarray, n: np.ndarray, vp: np.ndarray) -> np.ndarray:
         f4 = np.sqrt(_dot4(dx, dy, dz, dx, dy, dz))
         angle1 = _dot4(u0, u1, u2, dx, dy, dz) / f4
         angle2 = _dot4(nx, ny, nz, dx, dy, dz) / f4
-        swap = np.arccos(np.abs(angle1)) > np.arccos(np.abs(angle2))
+        swap = _pcl_swap(angle1, angle2)
         f3 = np.where(swap, -angle2, angle1)
         a0 = np.where(swap, nx, u0)
         a1 = np.where(swap, ny, u1)
@@ -268,15 +317,18 @@ def _vfh_pcl(p: np.ndarray, n: np.ndarray, vp: np.ndarray) -> np.ndarray:
         v0, v1, v2 = v0 / v_norm, v1 / v_norm, v2 / v_norm
         w0, w1, w2 = _cross(a0, a1, a2, v0, v1, v2)
         f2 = _dot4(v0, v1, v2, b0, b1, b2)
-        f1 = np.arctan2(_dot4(w0, w1, w2, b0, b1, b2), _dot4(a0, a1, a2, b0, b1, b2))
+        f1_y, f1_x = _dot4(w0, w1, w2, b0, b1, b2), _dot4(a0, a1, a2, b0, b1, b2)
     # Pairs PCL skips: coincident points and u parallel to the pair's line.
     # A NaN comparison is false in C++, so NaN pairs are not skipped.
     paired = ~((f4 == 0) | (v_norm == 0))
 
     incr = _F32(100.0) / _F32(count - 1)
     if not paired.all():
-        f1, f2, f3 = f1[paired], f2[paired], f3[paired]
-    blocks = _float_histograms([_pcl_bin_index(f, N_BINS_ANGLE) for f in (f1, f2, f3)], N_BINS_ANGLE, incr)
+        f1_y, f1_x, f2, f3 = f1_y[paired], f1_x[paired], f2[paired], f3[paired]
+    with np.errstate(invalid="ignore"):
+        _, f1_bins = _pcl_atan2_bin_index(f1_y, f1_x, N_BINS_ANGLE)
+    blocks = _float_histograms([f1_bins] + [_pcl_bin_index(f, N_BINS_ANGLE) for f in (f2, f3)],
+                               N_BINS_ANGLE, incr)
     blocks.append(np.zeros(N_BINS_DISTANCE, dtype=_F32))
 
     # Step 2: viewpoint component. d_vp_p = (vp, 0) - (c, 1), normalized in 4-D.
