@@ -14,7 +14,8 @@ import pytest
 
 from services.perception.normals import estimate_normals
 from services.perception.pcd import PcdCloud, read_pcd, write_pcd
-from services.perception.vfh import VFH_BLOCKS, VFH_SIZE, compute_vfh
+from services.perception.vfh import (N_BINS_ANGLE, VFH_BLOCKS, VFH_SIZE, _libm_acosf, _libm_atan2f,
+                                     _pcl_atan2_bin_index, _pcl_bin_index, _pcl_swap, compute_vfh)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -59,8 +60,9 @@ def _mosd_objects(shared_data: Path, scenes) -> list[tuple[str, np.ndarray]]:
     return objects
 
 
-# Boxes, stacked boxes, occluded objects, cylinders: one or two scenes of each kind.
-SCENES = (0, 9, 18, 23, 27, 31, 35, 40, 44)
+# Boxes, stacked boxes, occluded objects, cylinders: one or two scenes of each kind; in 34, one f1
+# value of object 3 lies on a bin edge, where numpy's AVX-512 float32 atan2 and glibc's disagree.
+SCENES = (0, 9, 18, 23, 27, 31, 34, 35, 40, 44)
 
 
 def test_pcl_compat_matches_pcl_on_real_objects(shared_data: Path, pcl_vfh: str, tmp_path: Path) -> None:
@@ -123,6 +125,32 @@ def test_cli_vfh_json_matches_tool(shared_data: Path, pcl_vfh: str, tmp_path: Pa
     res = subprocess.run([sys.executable, "-m", "deploy.cli", "vfh", str(path), "--json"],
                          cwd=REPO, capture_output=True, text=True, timeout=120, check=True)
     assert sum(json.loads(res.stdout)["vfh"]) == pytest.approx(5.0, abs=1e-4)
+
+
+def test_pcl_compat_f1_near_bin_edges_takes_glibcs_side() -> None:
+    """f1 values within a few ulp of a bin edge are binned as glibc's atan2f (PCL's) bins them."""
+    # The pair of learn34/object3 (point 4346) that lands in bin 21 with numpy's AVX-512 atan2.
+    y, x = np.array([0xBD388F87], np.uint32).view(np.float32), np.array([0x3F24F585], np.uint32).view(np.float32)
+    f, idx = _pcl_atan2_bin_index(y, x, N_BINS_ANGLE)
+    assert f[0] == _libm_atan2f(y, x)[0] and idx[0] == 22
+    rng = np.random.default_rng(0)
+    edges = -np.pi + 2 * np.pi / N_BINS_ANGLE * rng.integers(1, N_BINS_ANGLE, 100_000)
+    theta = edges + rng.uniform(-3e-7, 3e-7, edges.size)
+    r = rng.uniform(0.05, 1.0, edges.size)
+    y, x = (r * np.sin(theta)).astype(np.float32), (r * np.cos(theta)).astype(np.float32)
+    _, idx = _pcl_atan2_bin_index(y, x, N_BINS_ANGLE)
+    np.testing.assert_array_equal(idx, _pcl_bin_index(_libm_atan2f(y, x), N_BINS_ANGLE))
+
+
+def test_pcl_compat_swap_near_ties_follows_glibc() -> None:
+    """The pair swap compares acosf values as glibc computes them, also where they nearly tie."""
+    rng = np.random.default_rng(1)
+    a1 = rng.uniform(-1, 1, 100_000).astype(np.float32)
+    steps = rng.integers(-6, 7, a1.size).astype(np.float32)
+    a2 = (np.abs(a1) + steps * np.spacing(np.abs(a1))).clip(0, 1).astype(np.float32)
+    a2 *= np.where(rng.random(a1.size) < 0.5, -1, 1).astype(np.float32)
+    expected = _libm_acosf(np.abs(a1)) > _libm_acosf(np.abs(a2))
+    np.testing.assert_array_equal(_pcl_swap(a1, a2), expected)
 
 
 # --------------------------------------------------------------------------- default (published) VFH
