@@ -44,7 +44,7 @@ quirks included:
   bin than in PCL;
 - ``acosf`` (the pair swap) and ``atan2f`` (f1) are the C library's: numpy's
   float32 ``arccos``/``arctan2`` use SIMD code on AVX-512 CPUs that differs from
-  glibc by up to 3 ulp, enough to move a value lying on a bin edge (or a near
+  glibc by up to 4 ulp, enough to move a value lying on a bin edge (or a near
   tie of the swap) to the other side. numpy's value is kept where a few ulp
   cannot matter and the C function is called for the rest.
 """
@@ -229,9 +229,11 @@ _LIBM.acosf.restype = ctypes.c_float
 _LIBM.acosf.argtypes = [ctypes.c_float]
 _LIBM.atan2f.restype = ctypes.c_float
 _LIBM.atan2f.argtypes = [ctypes.c_float, ctypes.c_float]
-# numpy's float32 SIMD acos/atan2 are within 4 ulp of glibc's (measured: at most
-# 3 over 1.2 M atan2 and 2.5 M acos values of 112 mOSD objects); 16 leaves room.
-_ULP_MARGIN = 16
+# numpy's float32 SIMD acos/atan2 differ from glibc's by at most 2 and 4 ulp
+# (measured over 2.5 M acos and 1.2 M atan2 values of 112 mOSD objects). Margins of 16
+# ulp of the largest value (pi for atan2, pi/2 for acos), in radians.
+_ATAN2_MARGIN = 16 * float(np.spacing(_F32(np.pi)))
+_ACOS_MARGIN = 16 * float(np.spacing(_F32(np.pi / 2)))
 
 
 def _libm_acosf(x: np.ndarray) -> np.ndarray:
@@ -248,7 +250,7 @@ def _pcl_swap(angle1: np.ndarray, angle2: np.ndarray) -> np.ndarray:
     """``acosf(|angle1|) > acosf(|angle2|)`` as PCL decides it, shape (N,) bool."""
     acos1, acos2 = np.arccos(np.abs(angle1)), np.arccos(np.abs(angle2))
     swap = acos1 > acos2
-    close = np.abs(acos1 - acos2) <= _ULP_MARGIN * np.spacing(np.maximum(acos1, acos2))
+    close = np.abs(acos1 - acos2) <= _ACOS_MARGIN
     if close.any():
         swap[close] = _libm_acosf(np.abs(angle1[close])) > _libm_acosf(np.abs(angle2[close]))
     return swap
@@ -257,8 +259,8 @@ def _pcl_swap(angle1: np.ndarray, angle2: np.ndarray) -> np.ndarray:
 def _pcl_atan2_bin_index(y: np.ndarray, x: np.ndarray, n_bins: int) -> tuple[np.ndarray, np.ndarray]:
     """``atan2f(y, x)`` and its bin, with glibc's value wherever a few ulp could change the bin."""
     f = np.arctan2(y, x)
-    step = _ULP_MARGIN * np.abs(np.spacing(f))
-    near_edge = _pcl_bin_index(f - step, n_bins) != _pcl_bin_index(f + step, n_bins)
+    pos = n_bins * ((f.astype(np.float64) + np.pi) * np.float64(_D_PI))
+    near_edge = np.abs(pos - np.rint(pos)) <= _ATAN2_MARGIN * n_bins * float(_D_PI)
     if near_edge.any():
         f[near_edge] = _libm_atan2f(y[near_edge], x[near_edge])
     return f, _pcl_bin_index(f, n_bins)
