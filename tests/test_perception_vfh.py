@@ -130,7 +130,8 @@ def test_cli_vfh_json_matches_tool(shared_data: Path, pcl_vfh: str, tmp_path: Pa
 def test_pcl_compat_f1_near_bin_edges_takes_glibcs_side() -> None:
     """f1 values within a few ulp of a bin edge are binned as glibc's atan2f (PCL's) bins them."""
     # The pair of learn34/object3 (point 4346) that lands in bin 21 with numpy's AVX-512 atan2.
-    y, x = np.array([0xBD388F87], np.uint32).view(np.float32), np.array([0x3F24F585], np.uint32).view(np.float32)
+    y = np.array([0xBD388F87], np.uint32).view(np.float32)
+    x = np.array([0x3F24F585], np.uint32).view(np.float32)
     f, idx = _pcl_atan2_bin_index(y, x, N_BINS_ANGLE)
     assert f[0] == _libm_atan2f(y, x)[0] and idx[0] == 22
     rng = np.random.default_rng(0)

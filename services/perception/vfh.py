@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 
 import numpy as np
 
@@ -223,27 +224,39 @@ def _float_histograms(indices, n_bins: int, incr: np.float32) -> list:
     return [table[c] for c in counts]
 
 
-# The C library PCL's features library calls acosf/atan2f from (glibc on Linux).
-_LIBM = ctypes.CDLL(ctypes.util.find_library("m") or "libm.so.6")
-_LIBM.acosf.restype = ctypes.c_float
-_LIBM.acosf.argtypes = [ctypes.c_float]
-_LIBM.atan2f.restype = ctypes.c_float
-_LIBM.atan2f.argtypes = [ctypes.c_float, ctypes.c_float]
-# numpy's float32 SIMD acos/atan2 differ from glibc's by at most 2 and 4 ulp
-# (measured over 2.5 M acos and 1.2 M atan2 values of 112 mOSD objects). Margins of 16
-# ulp of the largest value (pi for atan2, pi/2 for acos), in radians.
+@functools.lru_cache(maxsize=1)
+def _libm() -> ctypes.CDLL:
+    """The C math library that PCL's features library calls acosf/atan2f from (glibc on Linux).
+
+    Loaded on first use, so that the default mode works where no C math library can be found.
+    """
+    name = ctypes.util.find_library("m") or "libm.so.6"
+    try:
+        lib = ctypes.CDLL(name)
+    except OSError as exc:
+        raise RuntimeError(f"pcl_compat needs the C math library's acosf/atan2f: {exc}") from exc
+    lib.acosf.restype, lib.acosf.argtypes = ctypes.c_float, [ctypes.c_float]
+    lib.atan2f.restype, lib.atan2f.argtypes = ctypes.c_float, [ctypes.c_float, ctypes.c_float]
+    return lib
+
+
+# numpy's float32 SIMD acos/atan2 differ from glibc's by at most 2 and 4 ulp (measured
+# over 2.5 M acos and 1.2 M atan2 values of 112 mOSD objects). Margins: 16 ulp of the
+# largest value (pi for atan2, pi/2 for acos), in radians.
 _ATAN2_MARGIN = 16 * float(np.spacing(_F32(np.pi)))
 _ACOS_MARGIN = 16 * float(np.spacing(_F32(np.pi / 2)))
 
 
 def _libm_acosf(x: np.ndarray) -> np.ndarray:
     """C ``acosf`` elementwise (float32 in, float32 out)."""
-    return np.array([_LIBM.acosf(float(v)) for v in x], dtype=_F32)
+    acosf = _libm().acosf
+    return np.array([acosf(float(v)) for v in x], dtype=_F32)
 
 
 def _libm_atan2f(y: np.ndarray, x: np.ndarray) -> np.ndarray:
     """C ``atan2f`` elementwise (float32 in, float32 out)."""
-    return np.array([_LIBM.atan2f(float(a), float(b)) for a, b in zip(y, x)], dtype=_F32)
+    atan2f = _libm().atan2f
+    return np.array([atan2f(float(a), float(b)) for a, b in zip(y, x)], dtype=_F32)
 
 
 def _pcl_swap(angle1: np.ndarray, angle2: np.ndarray) -> np.ndarray:
