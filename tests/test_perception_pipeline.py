@@ -228,8 +228,16 @@ def test_color_histogram_bins_and_lighting() -> None:
     sets = np.random.default_rng(6).integers(-1, 4, 3000)
     together = label_histograms(color_bins(many), sets, 5)
     for k in range(4):
-        np.testing.assert_allclose(together[k], color_histogram(many[sets == k]), atol=1e-6)
+        hard = np.bincount(color_bins(many[sets == k]), minlength=N_BINS)
+        np.testing.assert_allclose(together[k], hard / hard.sum(), atol=1e-6)
     assert together[4].sum() == 0
+    # The descriptor shares a grey pixel between the brightness bins around it: the same grey
+    # just below and just above a bin edge (0.75) gives nearly the same histogram.
+    below, above = one((189, 189, 189)), one((194, 194, 194))
+    assert histogram_intersection(below, above) > 0.9  # hard bins: 0
+    assert np.count_nonzero(np.bincount(color_bins(np.array([[189] * 3, [194] * 3], np.uint8)), minlength=N_BINS)) == 2
+    assert one((160, 160, 160))[38:].sum() == pytest.approx(1.0)  # value 0.63: light grey and white
+    assert one((160, 160, 160))[38] > 0.9
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 256, (5000, 3)).astype(np.uint8)
     rgb = rgb[(rgb.max(axis=1) > 80) & (rgb.max(axis=1) - rgb.min(axis=1) > 0.4 * rgb.max(axis=1))]

@@ -10,12 +10,19 @@ thing everywhere:
   neither over-weights the few tall bins (as raw L2 does) nor the many empty
   ones (as per-bin standardization does);
 * the action vector (mixed units: metres, radians, m/s, a 0/1 gripper flag) is
-  centred per dimension and divided by **one standard deviation per physical
-  quantity** (``groups``: the five columns of the paper's 6 x 5 matrix, each
-  pooled over its six rows). A per-dimension z-score would blow the sensor
-  noise of a nearly constant dimension (a joint that does not move in that
-  subaction) up to the same weight as a real motion; a pooled scale keeps
-  metres comparable with metres. A quantity that never varies stays at zero;
+  centred per dimension and divided by **one scale per physical quantity**
+  (``groups``: the five columns of the paper's 6 x 5 matrix, each pooled over
+  its six rows): the root mean square of the quantity's values (its typical
+  magnitude, not its spread about the mean). A per-dimension z-score would blow
+  the sensor noise of a nearly constant dimension (a joint that does not move in
+  that subaction) up to the same weight as a real motion; a pooled scale keeps
+  metres comparable with metres. Pooled spreads (standard deviations) gave each
+  quantity the same total variance, so the arm going down, the first subaction
+  of every action, weighed as much as a whole quantity although only its
+  amplitude varies (0.9-1.6 rad, the teleoperator's choice): on scenario seed 3
+  push and move each split in two by it (action ARI 0.866). Over the RMS, that
+  amplitude weighs by its variation against its size (ARI 1.0 on seeds 0-4).
+  A quantity that never varies stays at zero;
 
 * the shape of an object (kind ``"shape"``) is its VFH histogram followed by its size in the
   table's frame (``[long, short, height]`` metres, from perception's ``extent``): the VFH gets the
@@ -121,7 +128,7 @@ class Embedding:
     Parameters
     ----------
     kind : {"histogram", "vector", "shape"}
-        ``"histogram"``: Hellinger map; ``"vector"``: per-dimension z-score; ``"shape"``: a VFH
+        ``"histogram"``: Hellinger map; ``"vector"``: centred, divided by one RMS per group; ``"shape"``: a VFH
         (Hellinger, PCA) and, in the last 3 columns when the rows have 311, the size in the
         table's frame (log, centred), each block scaled to unit RMS.
     variance : float
@@ -133,7 +140,7 @@ class Embedding:
     groups : sequence of int, optional
         ``"vector"`` only: the group (physical quantity) of each input
         dimension; dimensions of a group share one scale. None: every
-        dimension is its own group (a plain z-score).
+        dimension is its own group (a per-dimension scale).
     vfh_weight : float
         ``"shape"`` only: weight of the VFH block against the size block.
     """
@@ -158,7 +165,10 @@ class Embedding:
             groups = np.arange(d) if self.groups is None else np.asarray(self.groups)
             if len(groups) != d:
                 raise ValueError(f"groups has {len(groups)} entries for {d} dimensions")
-            sq = (x - self.mean_) ** 2
+            # The scale of a quantity is the RMS of its values, not of their spread about the
+            # mean: a motion every row shares (the arm going down first in every action) then
+            # weighs by how much its amplitude varies against its size, not as a whole dimension.
+            sq = x ** 2
             std = np.empty(d)
             for g in np.unique(groups):
                 std[groups == g] = np.sqrt(sq[:, groups == g].mean())

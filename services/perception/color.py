@@ -13,8 +13,20 @@ Bins of the descriptor (``N_BINS`` = 40), in this order:
   orange 30, yellow 60, chartreuse 90, green 120, spring green 150, cyan 180, azure 210, blue 240,
   violet 270, magenta 300, rose 330) times 3 saturation bins (``MIN_SATURATION``-0.47, 0.47-0.73,
   0.73-1), index ``hue_bin * 3 + saturation_bin``;
-* 36-39: achromatic pixels, 4 value (brightness) bins: black (< 0.25), dark grey, light grey, white
-  (>= 0.75). Pixels darker than ``MIN_VALUE`` are achromatic whatever their saturation.
+* 36-39: achromatic pixels, 4 value (brightness) bins centred on 0.125 (black), 0.375 (dark grey),
+  0.625 (light grey) and 0.875 (white). Pixels darker than ``MIN_VALUE`` are achromatic whatever
+  their saturation. An achromatic pixel is shared between the two bins whose centres enclose its
+  value, in proportion to its nearness (linear interpolation; below 0.125 all black, above 0.875
+  all white).
+
+Why the brightness bins are shared and the hue bins are not: the brightness of a grey surface is
+set by the light (gain, shading), not by the surface, so the pixels of one white object spread
+over 0.3-1 and a hard edge at 0.75 cuts that spread where the light happens to put it. Measured on
+the simulated scenario seed 3, white objects formed two colour clusters (11 + 13, colour ARI 0.929)
+with hard brightness bins, one with shared bins (1.0); seed 4, where two colours had merged into
+one cluster, 0.777 to 1.0 (clustering core, defaults, online in scenario order). One object's pixels share one hue (the albedo's; the
+light scales the channels), so the hue needs no sharing, and shared hue bins split brown, whose
+hue varies between objects across the red/orange edge, in two (seed 0: 1.0 to 0.951).
 
 Why 30-degree hues: brown is a dark orange (hue 20-35 degrees) and yellow sits at 45-65; with
 45-degree bins (bin 1 spanning 22.5-67.5) both fall in one bin and differ only in brightness, which
@@ -73,7 +85,8 @@ def color_bins(rgb: np.ndarray, n_hue: int = N_HUE) -> np.ndarray:
 
 
 def color_histogram(rgb: np.ndarray) -> np.ndarray:
-    """Normalized colour histogram of an object's pixels.
+    """Normalized colour histogram of an object's pixels (achromatic pixels shared between two
+    brightness bins, see the module docstring).
 
     Parameters
     ----------
@@ -88,7 +101,16 @@ def color_histogram(rgb: np.ndarray) -> np.ndarray:
     """
     if len(rgb) == 0:
         return np.zeros(N_BINS, dtype=np.float32)
-    hist = np.bincount(color_bins(rgb), minlength=N_BINS).astype(np.float32)
+    bins = color_bins(rgb)
+    grey = bins >= N_HUE * N_SAT
+    _, _, v = rgb_to_hsv(rgb[grey])
+    # Position between the bin centres: 0 at black's centre, N_GREY - 1 at white's.
+    t = np.clip(v * N_GREY - 0.5, 0.0, N_GREY - 1)
+    low = np.minimum(t.astype(np.int64), N_GREY - 2)
+    upper = t - low
+    index = np.concatenate([bins[~grey], N_HUE * N_SAT + low, N_HUE * N_SAT + low + 1])
+    weight = np.concatenate([np.ones(int((~grey).sum())), 1.0 - upper, upper])
+    hist = np.bincount(index, weights=weight, minlength=N_BINS).astype(np.float32)
     return hist / hist.sum()
 
 
