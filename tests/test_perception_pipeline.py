@@ -238,6 +238,12 @@ def test_color_histogram_bins_and_lighting() -> None:
     assert np.count_nonzero(np.bincount(color_bins(np.array([[189] * 3, [194] * 3], np.uint8)), minlength=N_BINS)) == 2
     assert one((160, 160, 160))[38:].sum() == pytest.approx(1.0)  # value 0.63: light grey and white
     assert one((160, 160, 160))[38] > 0.9
+    # Hues are shared the same way: hues 14 and 17 degrees straddle the red/orange sector edge (15).
+    assert histogram_intersection(one((255, 60, 0)), one((255, 72, 0))) > 0.85
+    # A saturated colour in deep shade (value 0.14, below MIN_VALUE) keeps its hue when its chroma
+    # is above the 8-bit noise; a near-black with a little noise goes to the grey bins.
+    assert one((35, 20, 10))[:36].sum() == pytest.approx(1.0)
+    assert one((20, 18, 22))[36:].sum() == pytest.approx(1.0)
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 256, (5000, 3)).astype(np.uint8)
     rgb = rgb[(rgb.max(axis=1) > 80) & (rgb.max(axis=1) - rgb.min(axis=1) > 0.4 * rgb.max(axis=1))]

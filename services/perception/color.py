@@ -8,25 +8,33 @@ that depends on the lighting level).
 
 Bins of the descriptor (``N_BINS`` = 40), in this order:
 
-* 0-35: chromatic pixels (saturation >= ``MIN_SATURATION`` and value >= ``MIN_VALUE``), 12 hue bins
-  of 30 degrees, the sectors of the 12-part colour wheel (bin 0 centred on red, 0 degrees; then
-  orange 30, yellow 60, chartreuse 90, green 120, spring green 150, cyan 180, azure 210, blue 240,
-  violet 270, magenta 300, rose 330) times 3 saturation bins (``MIN_SATURATION``-0.47, 0.47-0.73,
-  0.73-1), index ``hue_bin * 3 + saturation_bin``;
-* 36-39: achromatic pixels, 4 value (brightness) bins centred on 0.125 (black), 0.375 (dark grey),
-  0.625 (light grey) and 0.875 (white). Pixels darker than ``MIN_VALUE`` are achromatic whatever
-  their saturation. An achromatic pixel is shared between the two bins whose centres enclose its
-  value, in proportion to its nearness (linear interpolation; below 0.125 all black, above 0.875
-  all white).
+* 0-35: chromatic pixels (saturation >= ``MIN_SATURATION`` and chroma, value x saturation, >=
+  ``MIN_CHROMA``), 12 hue bins of 30 degrees, the sectors of the 12-part colour wheel (bin 0
+  centred on red, 0 degrees; then orange 30, yellow 60, chartreuse 90, green 120, spring green 150,
+  cyan 180, azure 210, blue 240, violet 270, magenta 300, rose 330) times 3 saturation bins
+  (``MIN_SATURATION``-0.47, 0.47-0.73, 0.73-1), index ``hue_bin * 3 + saturation_bin``;
+* 36-39: achromatic pixels (the others), 4 value (brightness) bins centred on 0.125 (black), 0.375
+  (dark grey), 0.625 (light grey) and 0.875 (white).
 
-Why the brightness bins are shared and the hue bins are not: the brightness of a grey surface is
-set by the light (gain, shading), not by the surface, so the pixels of one white object spread
-over 0.3-1 and a hard edge at 0.75 cuts that spread where the light happens to put it. Measured on
-the simulated scenario seed 3, white objects formed two colour clusters (11 + 13, colour ARI 0.929)
-with hard brightness bins, one with shared bins (1.0); seed 4, where two colours had merged into
-one cluster, 0.777 to 1.0 (clustering core, defaults, online in scenario order). One object's pixels share one hue (the albedo's; the
-light scales the channels), so the hue needs no sharing, and shared hue bins split brown, whose
-hue varies between objects across the red/orange edge, in two (seed 0: 1.0 to 0.951).
+A pixel is **shared between the two hue bins** whose centres enclose its hue, and an achromatic
+pixel **between the two brightness bins** around its value, in proportion to its nearness (linear
+interpolation; below 0.125 all black, above 0.875 all white), so that a small change of a pixel's
+colour is a small change of the histogram wherever the bin edges lie. Saturation bins stay hard.
+
+Why: measured on the simulated scenario (clustering core, defaults, online in scenario order,
+colour ARI of seeds 0 / 1 / 2 / 3 / 4 / 7 / 11): hard bins with a value floor (``MIN_VALUE`` =
+0.15) 1.0 / 1.0 / 1.0 / 0.929 / 0.777 / 0.855 / 0.777; these shared bins with the chroma floor
+1.0 on all seven. The light, not the surface, sets a grey object's brightness (gain, shading): one
+white object's pixels spread over values 0.3-1, and a hard edge at 0.75 cut that spread where the
+light put it (seed 3: white in two clusters, 11 + 13). Brown is a dark orange: in shade its pixels
+fall below a value of 0.15 while keeping their hue (saturation 0.7), and with the value floor they
+went to the black bin, up to 94 % of an object's pixels (seed 7: brown in three clusters).
+The chroma floor keeps them chromatic and still sends near-black pixels, whose hue is the sensor
+noise's (2.5 levels of 255 in the simulator: chroma under 0.04), to the grey bins. Each change
+alone does not hold: shared brightness bins alone 0.898 on seed 7; shared hues on the value
+floor split brown on seed 0 (0.951, its hue varies between objects about the red/orange edge);
+the chroma floor on hard hues merges pink and white on seeds 0-4 (0.777); shared saturation bins
+cost seed 2 (0.777); a soft chromatic/achromatic transition bridges brown and white (seed 3: 0.777).
 
 Why 30-degree hues: brown is a dark orange (hue 20-35 degrees) and yellow sits at 45-65; with
 45-degree bins (bin 1 spanning 22.5-67.5) both fall in one bin and differ only in brightness, which
@@ -35,8 +43,9 @@ clusters' adjusted Rand index went from 0.475 (8 hues) to 1.0 (12 hues), with no
 (so the histogram stays as lighting-tolerant as before).
 
 The segmentation's colour merge (:mod:`services.perception.segmentation`) compares pieces of one
-object under different shading and keeps the wider 45-degree hues (``MERGE_HUES`` = 8,
-``MERGE_BINS`` = 28 bins, same layout): its thresholds were tuned on mOSD with them.
+object under different shading and keeps hard bins (:func:`color_bins`, the value floor
+``MIN_VALUE``) with the wider 45-degree hues (``MERGE_HUES`` = 8, ``MERGE_BINS`` = 28 bins, same
+layout): its thresholds were tuned on mOSD with them.
 
 The histogram sums to 1 (all zeros for an object without colour).
 """
@@ -53,6 +62,8 @@ MERGE_HUES = 8
 MERGE_BINS = MERGE_HUES * N_SAT + N_GREY
 MIN_SATURATION = 0.2
 MIN_VALUE = 0.15
+# Value x saturation: above the sensor's colour noise on near-black pixels (see the module docstring).
+MIN_CHROMA = 0.05
 
 
 def rgb_to_hsv(rgb: np.ndarray):
@@ -101,15 +112,23 @@ def color_histogram(rgb: np.ndarray) -> np.ndarray:
     """
     if len(rgb) == 0:
         return np.zeros(N_BINS, dtype=np.float32)
-    bins = color_bins(rgb)
-    grey = bins >= N_HUE * N_SAT
-    _, _, v = rgb_to_hsv(rgb[grey])
-    # Position between the bin centres: 0 at black's centre, N_GREY - 1 at white's.
-    t = np.clip(v * N_GREY - 0.5, 0.0, N_GREY - 1)
-    low = np.minimum(t.astype(np.int64), N_GREY - 2)
-    upper = t - low
-    index = np.concatenate([bins[~grey], N_HUE * N_SAT + low, N_HUE * N_SAT + low + 1])
-    weight = np.concatenate([np.ones(int((~grey).sum())), 1.0 - upper, upper])
+    h, s, v = rgb_to_hsv(rgb)
+    chromatic = (s >= MIN_SATURATION) & (v * s >= MIN_CHROMA)
+    hc, sc = h[chromatic], s[chromatic]
+    # Hue position between the sector centres (sector k centred on k * 30 degrees).
+    t = hc / (360.0 / N_HUE)
+    h_low = np.floor(t)
+    h_up = t - h_low
+    h_low = h_low.astype(np.int64) % N_HUE
+    h_high = (h_low + 1) % N_HUE
+    sat = np.clip(((sc - MIN_SATURATION) / (1.0 - MIN_SATURATION) * N_SAT).astype(np.int64), 0, N_SAT - 1)
+    # Brightness position between the grey bin centres: 0 at black's, N_GREY - 1 at white's.
+    g = np.clip(v[~chromatic] * N_GREY - 0.5, 0.0, N_GREY - 1)
+    g_low = np.minimum(g.astype(np.int64), N_GREY - 2)
+    g_up = g - g_low
+    grey0 = N_HUE * N_SAT
+    index = np.concatenate([h_low * N_SAT + sat, h_high * N_SAT + sat, grey0 + g_low, grey0 + g_low + 1])
+    weight = np.concatenate([1.0 - h_up, h_up, 1.0 - g_up, g_up])
     hist = np.bincount(index, weights=weight, minlength=N_BINS).astype(np.float32)
     return hist / hist.sum()
 
