@@ -289,7 +289,7 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
     The crease test cuts a container's interior from its outer wall (the interior is concave).
     Two blobs are joined when at least ``colour_contact`` grid pixels of one lie within
     ``contact_pixels`` image pixels and ``assign_distance`` metres of the other, and their colour
-    histograms (:func:`services.perception.color.color_histogram`) intersect by at least
+    histograms (hard bins, :func:`services.perception.color.color_bins`) intersect by at least
     ``colour_similarity``, and (when ``heights`` above the table are given) their highest points
     are within ``top_tolerance`` of each other: a bowl's inside reaches up to its rim, a box
     standing on another box rises above it. Blobs whose histograms intersect by at least
