@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.distance import pdist
 import pytest
 from sklearn.cluster import DBSCAN
 from sklearn.metrics import adjusted_rand_score
@@ -74,6 +75,22 @@ def test_grouped_scaling_does_not_blow_up_quiet_dimensions():
     # The noise stays a thousandth of the motion, instead of being scaled up to the same weight.
     assert grouped.dimension == 1
     assert abs(np.corrcoef(z[:, 0], x[:, 0])[0, 1]) > 0.999
+
+
+def test_a_shared_motion_weighs_by_its_amplitude_variation_not_as_a_quantity():
+    # Every action starts with the arm going down (dimension 0, amplitude 0.9-1.6 rad); what tells
+    # two actions apart is whether the base moves (dimension 2: 0 or about 0.1 m/s).
+    rng = np.random.default_rng(3)
+    x = np.zeros((200, 4))
+    x[:, 0] = -rng.uniform(0.9, 1.6, 200)
+    moves = rng.random(200) < 0.5
+    x[:, 2] = np.where(moves, rng.uniform(0.08, 0.12, 200), 0.0)
+    z = Embedding("vector", variance=0.99, groups=(0, 0, 1, 1)).fit(x).transform(x)
+    gap = np.linalg.norm(z[moves].mean(axis=0) - z[~moves].mean(axis=0))
+    # The range of the amplitude alone: the largest distance between two actions without the base.
+    # Scaled by a pooled spread per quantity it was 5.1 against a gap of 2.8; over the RMS, 0.76 and 2.0.
+    amplitude = pdist(z[~moves]).max()
+    assert gap > 2 * amplitude
 
 
 def test_min_samples_rule():
