@@ -8,6 +8,7 @@ import time
 
 import msgpack
 import pytest
+import zenoh
 
 from common.keys import Keys
 from common.messages import PerceptClusters, Utterance, encode
@@ -119,7 +120,10 @@ def test_two_utterances_before_the_join_the_first_is_learned(grounding, zsession
 def test_many_large_waiting_utterances_are_bounded_with_a_warning(grounding, zsession):
     svc, _state = grounding
     for i in range(150):
-        zsession.put(K.utterance, encode(Utterance(f"wait-{i}", "word " * 1_900)))
+        # BLOCK: with Zenoh's default (drop when the send queue is full) a burst of 150 puts loses
+        # most of them before they leave this process.
+        zsession.put(K.utterance, encode(Utterance(f"wait-{i}", "word " * 1_900)),
+                     congestion_control=zenoh.CongestionControl.BLOCK)
     assert wait_for(lambda: "dropped wait-0," in svc.log(), 20), svc.log()[-2000:]
     assert svc.proc.poll() is None
 
