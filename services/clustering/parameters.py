@@ -276,7 +276,7 @@ def _kruskal_merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarra
 
 def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, max_clusters: int = 40,
                distances: np.ndarray | None = None, silhouette_sample: int = 600, previous_clusters: int | None = None,
-               hysteresis_z: float = 0.0, tree: ClusterTree | None = None) -> EpsChoice:
+               hysteresis_z: float = 0.0) -> EpsChoice:
     """DBSCAN radius at the best separated cut of the cluster tree (module doc).
 
     Parameters
@@ -299,8 +299,6 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
     hysteresis_z : float
         Standard errors by which the best cut must beat the previous number
         of clusters' cut to replace it; 0 turns the hysteresis off.
-    tree : ClusterTree, optional
-        The tree of ``x``, when the caller has built it (:func:`cluster_tree`).
 
     Returns
     -------
@@ -312,8 +310,7 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
         return EpsChoice(_MIN_EPS, 0.0, "no-structure")
     if distances is None:
         distances = squareform(pdist(x))
-    if tree is None:
-        tree = cluster_tree(x, min_samples, distances=distances)
+    tree = cluster_tree(x, min_samples, distances=distances)
     rows, cols, w, core = tree.rows, tree.cols, tree.weights, tree.core
     order = np.argsort(w, kind="stable")
     levels = w[order]
@@ -340,10 +337,7 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
             idx, labels = idx[keep], labels[keep]
             if len(np.unique(labels)) < 2:
                 continue
-        if distances is not None:
-            sil = silhouette_values(distances[np.ix_(idx, idx)], labels)
-        else:
-            sil = silhouette_values(squareform(pdist(x[idx])), labels)
+        sil = silhouette_values(distances[np.ix_(idx, idx)], labels)
         score = float(sil.mean()) * float(is_core.mean())
         k = len(np.unique(labels))
         values = None

@@ -50,7 +50,6 @@ from typing import Callable
 
 import numpy as np
 from scipy.spatial.distance import pdist, squareform
-from sklearn.neighbors import NearestNeighbors
 
 from .embedding import Embedding
 from .incremental import IncrementalDBSCAN
@@ -203,7 +202,7 @@ def _embedding(config, x: np.ndarray) -> Embedding:
                      groups=config.groups, vfh_weight=config.vfh_weight).fit(x)
 
 
-def isolated(z: np.ndarray, min_samples: int, factor: float) -> np.ndarray:
+def isolated(z: np.ndarray, min_samples: int, factor: float, distances: np.ndarray | None = None) -> np.ndarray:
     """Which embedded percepts are isolated: far from their ``min_samples``-th neighbour.
 
     A percept is isolated when that distance exceeds ``factor`` times its median over all
@@ -216,6 +215,8 @@ def isolated(z: np.ndarray, min_samples: int, factor: float) -> np.ndarray:
     z : ndarray of shape (n, d)
     min_samples : int
     factor : float
+    distances : ndarray of shape (n, n), optional
+        All pairwise distances of ``z``, when the caller has them.
 
     Returns
     -------
@@ -224,12 +225,11 @@ def isolated(z: np.ndarray, min_samples: int, factor: float) -> np.ndarray:
     n = len(z)
     if n <= 2 * min_samples:
         return np.zeros(n, dtype=bool)
-    dist, _ = NearestNeighbors(n_neighbors=min_samples).fit(z).kneighbors(z)
-    core = dist[:, -1]
-    far = core > factor * max(float(np.median(core)), 1e-12)
+    tree = cluster_tree(z, min_samples, distances=distances)
+    far = tree.core > factor * max(float(np.median(tree.core)), 1e-12)
     if not far.any():
         return far
-    return far & (core > top_merge_level(cluster_tree(z, min_samples), min_samples))
+    return far & (tree.core > top_merge_level(tree, min_samples))
 
 
 def fit_model(config, x: np.ndarray, previous_clusters: int | None = None,
@@ -254,15 +254,17 @@ def fit_model(config, x: np.ndarray, previous_clusters: int | None = None,
     emb = _embedding(config, xs)
     zs = emb.transform(xs)
     m = config.min_samples or default_min_samples(len(sample), emb.dimension)
+    # One all-pairs matrix of the model serves the outlier test, the eps rule and DBSCAN.
+    d = squareform(pdist(zs))
     outliers = 0
     if config.outlier_factor:
-        out = isolated(zs, m, config.outlier_factor)
+        out = isolated(zs, m, config.outlier_factor, distances=d)
         if out.any():
             outliers = int(out.sum())
             emb = _embedding(config, xs[~out])
             zs = emb.transform(xs)
             m = config.min_samples or default_min_samples(len(sample), emb.dimension)
-    d = squareform(pdist(zs))
+            d = squareform(pdist(zs))
     if config.eps is not None:
         eps, reason, score, clusters = float(config.eps), "configured", 0.0, 0
     else:
