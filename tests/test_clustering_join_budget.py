@@ -55,3 +55,39 @@ def test_service_logs_a_late_half_and_bounds_waiting_bytes(start_service, zsessi
         time.sleep(0.05)  # within the 0.5 s wait: both wait together
     assert wait_for(lambda: "dropped big-0" in svc.log(), 10), svc.log()
     assert svc.proc.poll() is None
+
+
+def test_a_half_whose_wait_ran_out_while_the_worker_was_busy_still_meets_its_partner(zsession, monkeypatch):
+    """The partner's callback may enqueue it only after a long clustering run ends (it waited for the
+    GIL or a core): the worker listens a moment before letting the waiting half go alone."""
+    import logging
+    import threading
+
+    from services.clustering.node import ClusteringNode
+
+    (a, a_obj, a_vec, _), (b, b_obj, b_vec, _) = features(2)
+    node = ClusteringNode(zsession, K, logging.getLogger("test"), wait=0.3)
+    busy_done = threading.Event()
+    clustered = []
+    cluster = node._cluster
+
+    def slow_cluster(situation, pending):
+        clustered.append((situation, pending.complete))
+        cluster(situation, pending)
+        if situation == a:
+            time.sleep(0.8)  # B's wait runs out meanwhile
+            busy_done.set()
+
+    monkeypatch.setattr(node, "_cluster", slow_cluster)
+    try:
+        node._queue.put(("action", encode(ActionFeatures(b, b_vec, 3)), None))
+        node._queue.put(("objects", encode(ObjectFeatures(a, [0.0, 0.0, 1.0, -1.0], [a_obj])), None))
+        node._queue.put(("action", encode(ActionFeatures(a, a_vec, 3)), None))
+        # B's objects reach the queue just after the busy run, as a starved callback's would.
+        assert busy_done.wait(10)
+        time.sleep(0.02)
+        node._queue.put(("objects", encode(ObjectFeatures(b, [0.0, 0.0, 1.0, -1.0], [b_obj])), None))
+        assert wait_for(lambda: len(clustered) == 2, 10), clustered
+        assert clustered == [(a, True), (b, True)]
+    finally:
+        node.close()

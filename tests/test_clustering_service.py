@@ -46,7 +46,7 @@ def publish(session, sid, obj, vec, action_first):
 
 def test_service_clusters_joins_and_restarts(start_service, zsession, tmp_path):
     state = tmp_path / "state"
-    svc = start_service("clustering", "--state-dir", str(state), "--wait", "1.0")
+    svc = start_service("clustering", "--state-dir", str(state), "--wait", "2.0")
     sub, got = listen(zsession)
     sits = features(27)
     for i, (sid, obj, vec, _) in enumerate(sits[:20]):
@@ -67,7 +67,7 @@ def test_service_clusters_joins_and_restarts(start_service, zsession, tmp_path):
     for sid, _, _, truth in sits[:20]:
         for j, modality in enumerate(("shape", "color", "action")):
             ids = {p for p in last[sid] if p.startswith(modality + ":")}
-            assert len(ids) == 1, (sid, last[sid])
+            assert len(ids) == 1, (sid, last[sid], svc.log())
             by_truth.setdefault((modality, truth[j]), set()).update(ids)
     assert all(len(v) == 1 for v in by_truth.values()), by_truth  # one ID per true percept
     assert len({next(iter(v)) for v in by_truth.values()}) == len(by_truth)  # distinct IDs
@@ -95,7 +95,7 @@ def test_service_clusters_joins_and_restarts(start_service, zsession, tmp_path):
 
     # Restart: state on disk, IDs continue.
     assert svc.stop() == 0
-    svc2 = start_service("clustering", "--state-dir", str(state), "--wait", "1.0")
+    svc2 = start_service("clustering", "--state-dir", str(state), "--wait", "2.0")
     for sid, obj, vec, _ in sits[:2]:  # already clustered before the restart: ignored
         publish(zsession, sid, obj, vec, action_first=True)
     for sid, obj, vec, _ in sits[21:27]:

@@ -107,15 +107,15 @@ class JoinBuffer:
         self.nbytes -= p.nbytes
         return p
 
-    def ready(self, now: float) -> list[tuple[str, Pending]]:
-        """Remove and return the situations that are complete or have waited long enough.
+    def ready(self, now: float, expire: bool = True) -> list[tuple[str, Pending]]:
+        """Remove and return the situations that are complete or (``expire``) have waited long enough.
 
         Returns
         -------
         list of (situation, Pending)
             In the order their first half arrived.
         """
-        out = [(s, p) for s, p in self.pending.items() if p.complete or now - p.since >= self.wait]
+        out = [(s, p) for s, p in self.pending.items() if p.complete or (expire and now - p.since >= self.wait)]
         for s, p in out:
             self._remove(s)
             if not p.complete:

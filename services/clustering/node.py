@@ -39,6 +39,8 @@ from .modality import ModalityConfig
 from .state import ClusteringState
 
 _STOP = object()
+# Seconds the worker listens, after a stretch of work, before a half whose wait ran out goes alone.
+LISTEN_GRACE = 0.2
 
 
 class ClusteringNode:
@@ -108,9 +110,19 @@ class ClusteringNode:
 
     # -- worker ------------------------------------------------------------------------------
     def _run(self) -> None:
+        overdue = None  # when the worker found the oldest half's wait over after being busy
         while True:
             deadline = self.join.next_deadline()
-            timeout = None if deadline is None else max(0.0, deadline - time.monotonic())
+            now = time.monotonic()
+            if deadline is None or now < deadline:
+                overdue = None
+                timeout = None if deadline is None else deadline - now
+            else:
+                # The wait ran out while the worker was clustering: the partner half may have
+                # arrived meanwhile with its callback still waiting for the GIL to enqueue it.
+                # Listen for LISTEN_GRACE before giving up on it (once per wait that ran out).
+                overdue = now if overdue is None else overdue
+                timeout = max(0.0, overdue + LISTEN_GRACE - now)
             try:
                 item = self._queue.get(timeout=timeout)
             except queue.Empty:
@@ -120,7 +132,9 @@ class ClusteringNode:
             try:
                 if item is not None:
                     self._receive(*item)
-                for situation, pending in self.join.ready(time.monotonic()):
+                now = time.monotonic()
+                expire = item is None or (overdue is not None and now >= overdue + LISTEN_GRACE)
+                for situation, pending in self.join.ready(now, expire=expire):
                     self._cluster(situation, pending)
             except Exception:  # never let one situation kill the worker
                 self.log.exception("clustering failed")
