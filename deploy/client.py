@@ -12,6 +12,7 @@ import argparse
 import json
 import socket
 import sys
+import threading
 import time
 from urllib.parse import quote
 
@@ -42,6 +43,9 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("text", help="the instruction as spoken")
         parser.add_argument("--situation", required=True, help="the situation it belongs to")
         parser.add_argument("--tokens", nargs="+", default=None, help="units already segmented (optional)")
+        parser.add_argument("--no-confirm", action="store_true",
+                            help="put once without checking, through a second session, that the router "
+                                 "passed the utterance on")
     if name != "say":
         parser.add_argument("--json", action="store_true", help="one JSON document on standard output")
 
@@ -98,6 +102,32 @@ def wait_for_receiver(publisher: zenoh.Publisher, timeout: float) -> bool:
             return False
         time.sleep(0.05)
     return True
+
+
+def put_confirmed(session: zenoh.Session, conf: zenoh.Config, key: str, payload: bytes, timeout: float) -> bool:
+    """Put ``payload`` on ``key`` until a second session of the same user sees it pass the router.
+
+    A router's access control drops a put it does not allow without telling the publisher, and
+    Zenoh's matching status still shows the subscribers behind it. The router never sends a sample
+    back on the link it came in by, so a second session (a second link) subscribes and the put is
+    repeated until that session receives it: a repeat is harmless by the contract, and the
+    subscriber's declaration may reach the router after the first put. False after ``timeout``
+    seconds without seeing it (the router refused the put, or this user may not subscribe to the
+    key either).
+    """
+    seen = threading.Event()
+    with zenoh.open(conf) as probe:
+        sub = probe.declare_subscriber(key, lambda s: seen.set() if s.payload.to_bytes() == payload else None)
+        try:
+            deadline = time.monotonic() + timeout
+            while True:
+                session.put(key, payload, encoding=zenoh.Encoding(MSGPACK))
+                if seen.wait(min(0.25, max(0.0, deadline - time.monotonic()))):
+                    return True
+                if time.monotonic() >= deadline:
+                    return False
+        finally:
+            sub.undeclare()
 
 
 def get_one(session: zenoh.Session, selector: str, timeout: float) -> dict:
@@ -197,9 +227,16 @@ def run(name: str, args: argparse.Namespace) -> int:
                         print(f"groundling say: nothing receives {keys.utterance}: no grounding service subscribes "
                               f"to it (is it running, under this --namespace?); not published", file=sys.stderr)
                         return 1
-                    pub.put(encode(msg))
                 finally:
                     pub.undeclare()
+                if args.no_confirm:
+                    session.put(keys.utterance, encode(msg), encoding=zenoh.Encoding(MSGPACK))
+                elif not put_confirmed(session, conf, keys.utterance, encode(msg), min(args.timeout, 3.0)):
+                    print(f"groundling say: the router did not pass the utterance on {keys.utterance}: its access "
+                          f"control does not let {args.user or 'this user'} publish there (behind a secured "
+                          f"router only the user robot may), or does not let it subscribe there to check "
+                          f"(--no-confirm skips the check)", file=sys.stderr)
+                    return 1
                 print(f"published on {keys.utterance}: {args.text!r} ({args.situation})", file=sys.stderr)
                 return 0
         except (LookupError, ContractError) as exc:

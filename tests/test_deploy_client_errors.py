@@ -32,7 +32,7 @@ def test_say_reaches_a_subscriber(router, zsession):
     r = _cli("say", "lift the red cup", "--situation", "s1", "--connect", router)
     sub.undeclare()
     assert r.returncode == 0, r
-    assert [u.text for u in got] == ["lift the red cup"]
+    assert got and {u.text for u in got} == {"lift the red cup"}  # a repeat until confirmed is harmless
 
 
 def test_no_router_is_told_apart_from_a_refusing_router(tmp_path):

@@ -161,3 +161,30 @@ def test_the_robot_driver_side_publishes_with_the_configuration_up_writes(etc, t
                                cwd=REPO, capture_output=True, text=True, timeout=120)
             assert r.returncode == 0, r.stderr
             assert wait_for(lambda: got, 20), stack.log_tail("perception")
+
+
+def test_say_tells_a_put_the_router_drops_from_one_it_passes(robot_router, etc):
+    """Behind the shipped ACL only the user robot may publish robot/utterance; `say` as the user client
+    sees a matching subscriber but no pass through the router, and says so with exit 1."""
+    import subprocess
+    import sys
+
+    from common.messages import Utterance, decode
+    from conftest import REPO
+
+    _stack, tcp, _tls = robot_router
+    got: list[tuple[str, str]] = []
+    with zenoh.open(_as(etc, tcp, "perception")) as listener:
+        listener.declare_subscriber("robot/utterance",
+                                    lambda s: got.append(decode(Utterance, s.payload.to_bytes()).situation))
+        time.sleep(0.5)
+        runs = {}
+        for user in ("client", "robot"):
+            runs[user] = subprocess.run(
+                [sys.executable, "-m", "deploy.cli", "say", "lift the red cup", "--situation", f"by-{user}",
+                 "--connect", tcp, "--user", user, "--passwords", str(etc / "passwords.txt"), "--timeout", "2"],
+                cwd=REPO, capture_output=True, text=True, timeout=60)
+        time.sleep(0.3)
+    assert runs["client"].returncode == 1 and "did not pass the utterance" in runs["client"].stderr, runs["client"]
+    assert runs["robot"].returncode == 0 and "published on robot/utterance" in runs["robot"].stderr, runs["robot"]
+    assert set(got) == {"by-robot"}
