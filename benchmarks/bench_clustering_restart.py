@@ -3,9 +3,11 @@
 Same synthetic stores as ``bench_clustering.py`` (one object and one action per situation, ``n``
 stored percepts per modality, incremental strategy). Per size:
 
-* ``ids ms``: ``save_ids`` (written after every run, as before snapshots existed);
-* ``snapshot ms`` / ``MB``: one engine snapshot (``write_snapshot``), written after each run with a
-  refit and every ``checkpoint_every`` (100) runs otherwise — amortized ``snapshot/100``;
+* ``published ms``: ``mark_published``, the record written after every run (40 bytes in place);
+* ``pickle ms``: the worker's share of a snapshot (``write_snapshot(wait=False)``: pickling it and
+  ``ids.npz`` for the writer thread), taken after each run with a refit and every
+  ``checkpoint_every`` (100) runs otherwise;
+* ``write ms`` / ``MB``: the writer thread's share (both files written, fsynced, renamed);
 * ``restart s``: ``ClusteringState.load`` of the log of ``n`` situations plus the snapshot, with no
   situation to replay (a clean stop) and with ``--replay`` situations logged after the snapshot
   (a kill -9 just before the next snapshot was due: the worst case).
@@ -52,7 +54,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
-    print(f"{'stored':>8} {'ids ms':>8} {'snapshot ms':>12} {'MB':>6} {'restart s':>10} "
+    print(f"{'stored':>8} {'published ms':>13} {'pickle ms':>10} {'write ms':>9} {'MB':>6} {'restart s':>10} "
           f"{'restart + replay s':>19}")
     for n in args.sizes:
         shapes, colors, actions = make_data(n + args.replay, rng)
@@ -62,22 +64,25 @@ def main(argv=None) -> int:
             write_log(root, shapes, colors, actions, n)
             state = ClusteringState(root)
             t0 = time.perf_counter()
-            state.save_ids(engine)
-            ids_t = time.perf_counter() - t0
+            state.mark_published(engine)
+            published_t = time.perf_counter() - t0
             t0 = time.perf_counter()
-            state.write_snapshot(engine)
-            snap_t = time.perf_counter() - t0
+            state.write_snapshot(engine, wait=False)
+            pickle_t = time.perf_counter() - t0
+            state.flush()
+            write_t = time.perf_counter() - t0 - pickle_t
             size = (root / "engine.pickle").stat().st_size / 1e6
             clean = timed_load(root)
             # The same snapshot, with --replay more situations logged (and run) after it.
             for i in range(n, n + args.replay):
                 engine.add_situation(f"s{i}", [(shapes[i], colors[i])], actions[i])
             write_log(root, shapes, colors, actions, n + args.replay)
-            state.save_ids(engine)
+            state.mark_published(engine)
             replayed = timed_load(root)
         finally:
             shutil.rmtree(root)
-        print(f"{n:>8} {ids_t * 1e3:>8.1f} {snap_t * 1e3:>12.1f} {size:>6.1f} {clean:>10.2f} {replayed:>19.2f}",
+        print(f"{n:>8} {published_t * 1e3:>13.2f} {pickle_t * 1e3:>10.1f} {write_t * 1e3:>9.1f} {size:>6.1f} "
+              f"{clean:>10.2f} {replayed:>19.2f}",
               flush=True)
     return 0
 

@@ -249,7 +249,7 @@ def test_state_restart_continues_ids(tmp_path):
         arrays = engine.prepare(name, objects, action)
         state.append(name, *arrays)
         engine.commit(name, *arrays)
-        state.save_ids(engine)
+        state.save(engine)
     state.close()
     before = {s[0]: engine.percepts(s[0]) for s in sits[:40]}
     restored = ClusteringEngine()
@@ -271,7 +271,7 @@ def test_state_drops_a_torn_last_record(tmp_path):
         arrays = engine.prepare(name, objects, action)
         state.append(name, *arrays)
         engine.commit(name, *arrays)
-    state.save_ids(engine)
+    state.save(engine)
     state.close()
     log_path = tmp_path / "situations.log"
     data = log_path.read_bytes()
@@ -306,3 +306,22 @@ def test_an_id_stays_with_the_percepts_that_held_it_longest():
     # Settled members count fully: beyond `settle` runs, tenure changes nothing.
     settled, _ = match_ids(previous, labels, next_id=9, tenure=np.array([40] * 18 + [10] * 19))
     assert settled.tolist() == by_count.tolist()
+
+
+def test_batch_fit_from_the_cluster_tree_equals_dbscan():
+    """The core clusters read off the eps rule's tree are scikit-learn DBSCAN's, duplicates included."""
+    from scipy.spatial.distance import pdist, squareform
+
+    from services.clustering.parameters import cluster_tree
+
+    rng = np.random.default_rng(5)
+    for trial in range(6):
+        x = np.vstack([rng.normal(c, 0.3, (60, 3)) for c in rng.uniform(-3, 3, (4, 3))])
+        x[::7] = x[0]  # exact duplicates: ties in the tree
+        d = squareform(pdist(x))
+        m = 3 + trial
+        tree = cluster_tree(x, m, distances=d)
+        for eps in (0.05, 0.3, 0.6, 2.0):
+            a = IncrementalDBSCAN.fit(x, eps, m, distances=d, tree=tree).labels()
+            b = IncrementalDBSCAN.fit(x, eps, m, distances=d).labels()
+            assert np.array_equal(a, b), (trial, eps)

@@ -71,10 +71,10 @@ def test_a_half_whose_wait_ran_out_while_the_worker_was_busy_still_meets_its_par
     clustered = []
     cluster = node._cluster
 
-    def slow_cluster(situation, pending):
-        clustered.append((situation, pending.complete))
-        cluster(situation, pending)
-        if situation == a:
+    def slow_cluster(ready):
+        clustered.extend((situation, pending.complete) for situation, pending in ready)
+        cluster(ready)
+        if any(situation == a for situation, _ in ready):
             time.sleep(0.8)  # B's wait runs out meanwhile
             busy_done.set()
 

@@ -69,6 +69,7 @@ def step(engine, state, situation):
     state.append(situation[0], *arrays)
     result = engine.commit(situation[0], *arrays)
     state.save(engine)
+    state.flush()  # the snapshot's writer thread done: the copies below are of a settled directory
     return output(result)
 
 
@@ -142,6 +143,27 @@ def test_restore_at_every_k_then_run_on(sits, uninterrupted, tmp_path):
         rest = [step(eng, state, s) for s in sits[k:end]]
         assert rest == reference[k:end], f"restored after {k} situations"
         assert state_of(eng) == states[end - 1]
+
+
+def test_a_snapshot_behind_the_published_record_replays_without_republishing(sits, uninterrupted, tmp_path):
+    """Killed while the writer thread still held the newest snapshot: the one on disk is older than
+    the published record, so more situations are replayed, none of them handed back to publish."""
+    reference, after, states = uninterrupted
+    lagging = 0
+    for k in range(8, N, 3):
+        d = tmp_path / f"k{k}"
+        shutil.copytree(after[k - 1], d)
+        older = after[k - 1 - 5]
+        for name in (SNAPSHOT_NAME, "ids.npz"):
+            if (older / name).exists():
+                shutil.copy2(older / name, d / name)
+        eng, state = engine(), ClusteringState(d, checkpoint_every=CHECKPOINT)
+        assert state.load(eng) == k and state.unpublished == []
+        assert state_of(eng) == states[k - 1]
+        lagging += (older / SNAPSHOT_NAME).read_bytes() != (after[k - 1] / SNAPSHOT_NAME).read_bytes()
+        rest = [step(eng, state, s) for s in sits[k:min(N, k + 3)]]
+        assert rest == reference[k:min(N, k + 3)], f"restored after {k} situations"
+    assert lagging > 5  # most of the cases had an older snapshot to restore from
 
 
 def test_without_a_usable_snapshot_ids_still_continue(sits, uninterrupted, tmp_path, caplog):

@@ -11,6 +11,9 @@ Per insertion: one radius query for the new point, one for each point that
 became core (usually none or one), all brute force on the stored matrix —
 O(n d) with d <= 10 after the PCA, a few milliseconds at 100k points.
 
+A batch fit given the cluster tree of the eps rule (:func:`.parameters.cluster_tree`) takes the
+core points' clusters from it instead of running DBSCAN: they are the tree's components at eps.
+
 Border points: a non-core point within ``eps`` of a core point joins the
 cluster of its **nearest** core point (scikit-learn gives it to whichever
 cluster reaches it first, which depends on the order of the points). The core
@@ -21,10 +24,26 @@ two clusters may differ from it, by this documented, order-free rule.
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from sklearn.cluster import DBSCAN
 from sklearn.neighbors import NearestNeighbors
 
 NOISE = -1
+
+
+def _tree_components(tree, core: np.ndarray, eps: float) -> np.ndarray:
+    """Component of every point in the cluster tree cut at ``eps``, among the ``core`` points.
+
+    The tree is a minimum spanning tree of the mutual reachability distance
+    ``max(core_a, core_b, d(a, b))``, which is <= eps exactly when both points are core and
+    within eps: its components at eps are those of the core points' eps graph (a spanning
+    tree's cut keeps every threshold graph's components), which are DBSCAN's clusters.
+    """
+    n = len(core)
+    keep = (tree.weights <= eps) & core[tree.rows] & core[tree.cols]
+    graph = coo_matrix((np.ones(int(keep.sum())), (tree.rows[keep], tree.cols[keep])), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
 
 
 class IncrementalDBSCAN:
@@ -54,7 +73,7 @@ class IncrementalDBSCAN:
     # -- construction ------------------------------------------------------------------------
     @classmethod
     def fit(cls, x: np.ndarray, eps: float, min_samples: int,
-            distances: np.ndarray | None = None) -> "IncrementalDBSCAN":
+            distances: np.ndarray | None = None, tree=None) -> "IncrementalDBSCAN":
         """Build from a batch with one scikit-learn DBSCAN run (same result as inserting one by one).
 
         Parameters
@@ -65,6 +84,10 @@ class IncrementalDBSCAN:
         distances : ndarray of shape (n, n), optional
             All pairwise distances, when the caller has them (small stores):
             DBSCAN then runs on them (``metric="precomputed"``).
+        tree : ClusterTree, optional
+            :func:`~services.clustering.parameters.cluster_tree` of ``x`` for ``min_samples``,
+            with ``distances``: the core points' clusters are then the components of its edges of
+            weight <= eps, with no DBSCAN run (module doc).
         """
         x = np.asarray(x, dtype=np.float64)
         n, d = x.shape
@@ -77,9 +100,11 @@ class IncrementalDBSCAN:
         if n == 0:
             self._count[:0] = 0
             return self
-        if distances is not None:
-            within = distances <= self.eps
-            counts = within.sum(axis=1)
+        if distances is not None and tree is not None:
+            counts = (distances <= self.eps).sum(axis=1)
+            labels = _tree_components(tree, counts >= self.min_samples, self.eps)
+        elif distances is not None:
+            counts = (distances <= self.eps).sum(axis=1)
             labels = DBSCAN(eps=self.eps, min_samples=self.min_samples,
                             metric="precomputed").fit(distances).labels_
         else:
@@ -89,9 +114,12 @@ class IncrementalDBSCAN:
         self._count[:n] = counts
         core = counts >= self.min_samples
         # Union-find roots: the first core point of each cluster.
-        for lab in np.unique(labels[core]):
-            members = np.flatnonzero(core & (labels == lab))
-            self._parent[members] = members[0]
+        core_idx = np.flatnonzero(core)
+        if len(core_idx):
+            lab = labels[core_idx]
+            first = np.full(int(lab.max()) + 1, n, dtype=np.int64)
+            np.minimum.at(first, lab, core_idx)
+            self._parent[core_idx] = first[lab]
         # Border points: nearest core neighbour within eps.
         border = np.flatnonzero(~core)
         if len(border) and core.any():

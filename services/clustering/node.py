@@ -6,7 +6,7 @@ arrival order and a slow disk never stalls Zenoh's receive threads. The worker
 wakes for each message and for the join deadline of the oldest half-situation.
 
 Per situation: validate (a bad message is logged and skipped), log the features
-to disk, recluster, save the IDs, publish a PerceptClusters. A repeat of a half
+to disk, recluster, publish a PerceptClusters, record it as published. A repeat of a half
 already received, or of a situation already clustered, is logged at debug
 level and changes nothing. A half that arrives after its situation went on
 alone (its wait expired) is dropped with a warning: the situation was
@@ -41,6 +41,8 @@ from .state import ClusteringState
 _STOP = object()
 # Seconds the worker listens, after a stretch of work, before a half whose wait ran out goes alone.
 LISTEN_GRACE = 0.2
+# Queued messages the worker takes at once (their situations logged with one fsync).
+MAX_BATCH = 256
 
 
 class ClusteringNode:
@@ -132,10 +134,20 @@ class ClusteringNode:
             try:
                 if item is not None:
                     self._receive(*item)
+                    # What queued up meanwhile is taken too, so that its situations are logged
+                    # with one fsync (each is still clustered on its own, in order).
+                    for _ in range(MAX_BATCH):
+                        try:
+                            more = self._queue.get_nowait()
+                        except queue.Empty:
+                            break
+                        if more is _STOP:
+                            self._queue.put(_STOP)
+                            break
+                        self._receive(*more)
                 now = time.monotonic()
                 expire = item is None or (overdue is not None and now >= overdue + LISTEN_GRACE)
-                for situation, pending in self.join.ready(now, expire=expire):
-                    self._cluster(situation, pending)
+                self._cluster(self.join.ready(now, expire=expire))
             except Exception:  # never let one situation kill the worker
                 self.log.exception("clustering failed")
 
@@ -186,28 +198,35 @@ class ClusteringNode:
         else:
             self.log.debug("situation %s already clustered; %s message ignored", sit, kind)
 
-    def _cluster(self, situation: str, pending) -> None:
-        if not pending.complete:
-            missing = "action" if pending.has_objects else "objects"
-            self.log.warning("situation %s: no %s after %.1f s, clustering what arrived",
-                             situation, missing, self.join.wait)
-        try:
-            shapes, colors, action = self.engine.prepare(situation, pending.objects, pending.action)
-        except RepeatedSituation:
-            self.log.debug("situation %s already clustered", situation)
+    def _cluster(self, ready: list) -> None:
+        """Cluster the situations that are ready, in order: one fsync logs them all, then each is
+        committed and published exactly as if it had come alone."""
+        batch = []
+        for situation, pending in ready:
+            if not pending.complete:
+                missing = "action" if pending.has_objects else "objects"
+                self.log.warning("situation %s: no %s after %.1f s, clustering what arrived",
+                                 situation, missing, self.join.wait)
+            try:
+                batch.append((situation, self.engine.prepare(situation, pending.objects, pending.action)))
+            except RepeatedSituation:
+                self.log.debug("situation %s already clustered", situation)
+            except ValueError as exc:
+                self.log.error("skipping situation %s: %s", situation, exc)
+        if not batch:
             return
-        except ValueError as exc:
-            self.log.error("skipping situation %s: %s", situation, exc)
-            return
-        t0 = time.perf_counter()
         if self.state is not None:
-            self.state.append(situation, shapes, colors, action)
-        result = self.engine.commit(situation, shapes, colors, action)
+            self.state.append_many(batch)
+        for situation, (shapes, colors, action) in batch:
+            t0 = time.perf_counter()
+            result = self.engine.commit(situation, shapes, colors, action)
+            self._publish(result)
+            self.log.info("situation %s -> %s (revision %d, %d relabeled, %.1f ms)", situation, result.percepts,
+                          result.revision, len(result.relabeled), (time.perf_counter() - t0) * 1e3)
         if self.state is not None:
+            # After the puts: a kill in between makes the restart publish them again (a harmless
+            # repeat), never not at all.
             self.state.save(self.engine)
-        self._publish(result)
-        self.log.info("situation %s -> %s (revision %d, %d relabeled, %.1f ms)", situation,
-                      result.percepts, result.revision, len(result.relabeled), (time.perf_counter() - t0) * 1e3)
 
     def _publish(self, result) -> None:
         self._put(result.situation, result.revision, result.percepts, result.relabeled)

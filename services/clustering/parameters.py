@@ -276,7 +276,7 @@ def _kruskal_merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarra
 
 def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, max_clusters: int = 40,
                distances: np.ndarray | None = None, silhouette_sample: int = 600, previous_clusters: int | None = None,
-               hysteresis_z: float = 0.0) -> EpsChoice:
+               hysteresis_z: float = 0.0, tree: ClusterTree | None = None) -> EpsChoice:
     """DBSCAN radius at the best separated cut of the cluster tree (module doc).
 
     Parameters
@@ -299,6 +299,8 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
     hysteresis_z : float
         Standard errors by which the best cut must beat the previous number
         of clusters' cut to replace it; 0 turns the hysteresis off.
+    tree : ClusterTree, optional
+        ``cluster_tree(x, min_samples)``, when the caller has it.
 
     Returns
     -------
@@ -310,7 +312,8 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
         return EpsChoice(_MIN_EPS, 0.0, "no-structure")
     if distances is None:
         distances = squareform(pdist(x))
-    tree = cluster_tree(x, min_samples, distances=distances)
+    if tree is None:
+        tree = cluster_tree(x, min_samples, distances=distances)
     rows, cols, w, core = tree.rows, tree.cols, tree.weights, tree.core
     order = np.argsort(w, kind="stable")
     levels = w[order]

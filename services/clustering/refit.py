@@ -53,7 +53,7 @@ from scipy.spatial.distance import pdist, squareform
 
 from .embedding import Embedding
 from .incremental import IncrementalDBSCAN
-from .parameters import choose_eps, cluster_tree, default_min_samples, top_merge_level
+from .parameters import ClusterTree, choose_eps, cluster_tree, default_min_samples, top_merge_level
 
 
 @dataclass
@@ -202,7 +202,8 @@ def _embedding(config, x: np.ndarray) -> Embedding:
                      groups=config.groups, vfh_weight=config.vfh_weight).fit(x)
 
 
-def isolated(z: np.ndarray, min_samples: int, factor: float, distances: np.ndarray | None = None) -> np.ndarray:
+def isolated(z: np.ndarray, min_samples: int, factor: float, distances: np.ndarray | None = None,
+             tree: ClusterTree | None = None) -> np.ndarray:
     """Which embedded percepts are isolated: far from their ``min_samples``-th neighbour.
 
     A percept is isolated when that distance exceeds ``factor`` times its median over all
@@ -217,6 +218,8 @@ def isolated(z: np.ndarray, min_samples: int, factor: float, distances: np.ndarr
     factor : float
     distances : ndarray of shape (n, n), optional
         All pairwise distances of ``z``, when the caller has them.
+    tree : ClusterTree, optional
+        ``cluster_tree(z, min_samples)``, when the caller has it.
 
     Returns
     -------
@@ -225,7 +228,8 @@ def isolated(z: np.ndarray, min_samples: int, factor: float, distances: np.ndarr
     n = len(z)
     if n <= 2 * min_samples:
         return np.zeros(n, dtype=bool)
-    tree = cluster_tree(z, min_samples, distances=distances)
+    if tree is None:
+        tree = cluster_tree(z, min_samples, distances=distances)
     far = tree.core > factor * max(float(np.median(tree.core)), 1e-12)
     if not far.any():
         return far
@@ -254,25 +258,28 @@ def fit_model(config, x: np.ndarray, previous_clusters: int | None = None,
     emb = _embedding(config, xs)
     zs = emb.transform(xs)
     m = config.min_samples or default_min_samples(len(sample), emb.dimension)
-    # One all-pairs matrix of the model serves the outlier test, the eps rule and DBSCAN.
+    # One all-pairs matrix of the model and one cluster tree on it serve the outlier test, the
+    # eps rule and DBSCAN (whose clusters are the tree's components at eps).
     d = squareform(pdist(zs))
+    tree = cluster_tree(zs, m, distances=d)
     outliers = 0
     if config.outlier_factor:
-        out = isolated(zs, m, config.outlier_factor, distances=d)
+        out = isolated(zs, m, config.outlier_factor, distances=d, tree=tree)
         if out.any():
             outliers = int(out.sum())
             emb = _embedding(config, xs[~out])
             zs = emb.transform(xs)
             m = config.min_samples or default_min_samples(len(sample), emb.dimension)
             d = squareform(pdist(zs))
+            tree = cluster_tree(zs, m, distances=d)
     if config.eps is not None:
         eps, reason, score, clusters = float(config.eps), "configured", 0.0, 0
     else:
         choice = choose_eps(zs, m, min_silhouette=config.min_silhouette, max_clusters=config.max_clusters,
                             distances=d, previous_clusters=previous_clusters,
-                            hysteresis_z=config.hysteresis_z)
+                            hysteresis_z=config.hysteresis_z, tree=tree)
         eps, reason, score, clusters = choice.eps, choice.reason, choice.score, choice.clusters
-    dbscan = IncrementalDBSCAN.fit(zs, eps, m, distances=d)
+    dbscan = IncrementalDBSCAN.fit(zs, eps, m, distances=d, tree=tree)
     member = np.full(n, -1, dtype=np.int64)
     member[sample] = np.arange(len(sample))
     anchor = np.full(n, -1, dtype=np.int64)

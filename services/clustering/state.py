@@ -1,21 +1,27 @@
 """The clustering stage's state on disk: every situation's features, the IDs and the engine.
 
-Three files in the state directory:
+Four files in the state directory:
 
 * ``situations.log`` — append-only, one msgpack record per clustered
   situation (its name, the raw shape/colour histograms of its objects and its
   action vector), flushed and fsynced before the situation is clustered. It
   is the percept store: replaying it rebuilds every modality.
-* ``ids.npz`` — written atomically (temporary file + rename) after every run,
-  before its result is published: the public ID of every stored percept per
-  modality, the next fresh ID per modality, the revision and the number of
-  situations it covers.
+* ``published`` — 40 bytes overwritten in place after each run's result went
+  out: the number of situations published, the revision and the next fresh ID
+  per modality. O(1) per run, and not fsynced: it survives a killed process
+  (the page cache does), and after a power loss it may lag, which only makes
+  the restart publish a result again (a repeat, harmless by the contract).
+* ``ids.npz`` — the public ID of every stored percept per modality, the ID
+  counters, the revision and the situations covered; handed to the writer
+  thread after every run (a copy of the arrays), which writes the newest
+  version it has (temporary file, fsync, rename), so it may lag a few runs.
 * ``engine.pickle`` — a snapshot of everything else a run depends on
   (:meth:`ClusteringEngine.snapshot`: per modality the fitted embedding,
   eps/min_samples, refit schedule and eps hysteresis, the incremental DBSCAN,
-  IDs and counters; the revision), written atomically after every run in which
-  a modality refitted, after ``checkpoint_every`` runs otherwise, and on a
-  clean stop.
+  IDs and counters; the revision), taken after every run in which a modality
+  refitted, after ``checkpoint_every`` runs otherwise, and on a clean stop.
+  The worker pickles it (it shares live arrays); the writer thread writes it
+  (fsync, rename), so the disk never holds up a situation.
 
 On restart (:meth:`ClusteringState.load`) the situations up to the snapshot
 are stored again from the log, the snapshot is restored on top, and the
@@ -23,25 +29,29 @@ situations logged after it are **replayed** through the same
 :meth:`ClusteringEngine.commit` calls the running engine made. The engine then
 equals the one that was stopped or killed, so its next outputs (IDs,
 ``relabeled``, revisions) are those of an uninterrupted run. A situation logged
-but not covered by ``ids.npz`` (killed before its result was published) is
-replayed too, and its result handed to the service to publish
+but not recorded as published (killed before its result went out) is replayed
+too, and its result handed to the service to publish
 (:attr:`ClusteringState.unpublished`). The replay is checked against
 ``ids.npz``; should it differ, the saved IDs win.
 
 Without a usable snapshot (a state directory written before snapshots
 existed, an unreadable file, or other clustering settings than the ones it
-was taken with) the stores are rebuilt from the log and the saved IDs loaded;
+was taken with) the stores are rebuilt from the log and the saved IDs loaded
+(with the counters of ``published``, so that no ID is handed out twice);
 the next run reclusters everything and matches the clusters to the saved IDs
-by overlap, so IDs continue where they were (and nothing is handed out twice),
-but the runs after it may differ from an uninterrupted run (a warning says
-so). A torn last record (a crash while appending) is dropped with a warning.
+by overlap, so IDs continue where they were, but the runs after it may differ
+from an uninterrupted run (a warning says so). A torn last record (a crash
+while appending) is dropped with a warning.
 """
 
 from __future__ import annotations
 
+import io
 import logging
 import os
 import pickle
+import queue
+import threading
 from pathlib import Path
 
 import msgpack
@@ -51,6 +61,7 @@ from .engine import MODALITIES, SHAPE_LENGTH, ClusterResult, ClusteringEngine
 
 LOG_NAME = "situations.log"
 IDS_NAME = "ids.npz"
+PUBLISHED_NAME = "published"
 SNAPSHOT_NAME = "engine.pickle"
 SNAPSHOT_FORMAT = 1
 
@@ -68,6 +79,64 @@ def _unpack(d) -> np.ndarray | None:
     if d is None:
         return None
     return np.frombuffer(d["data"], dtype="<f4").reshape(d["shape"]).copy()
+
+
+class _Writer:
+    """A thread that writes whole files atomically (temporary file, fsync, rename).
+
+    Files are handed over by name; a file handed over again before the thread got to it is
+    written once, in its newest version (the IDs after every run coalesce while a write is slow).
+    """
+
+    def __init__(self, directory: Path):
+        self.dir = directory
+        self._pending: dict[str, object] = {}  # name -> bytes, or a callable that makes them
+        self._busy = False
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+
+    def put(self, name: str, data) -> None:
+        with self._cond:
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="clustering-state-writer", daemon=True)
+                self._thread.start()
+            self._pending.pop(name, None)  # re-inserted last: written after what was handed over before
+            self._pending[name] = data
+            self._cond.notify_all()
+
+    def flush(self) -> None:
+        """Return once every file handed over so far is on disk."""
+        with self._cond:
+            self._cond.wait_for(lambda: not self._pending and not self._busy)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending)
+                files, self._pending, self._busy = self._pending, {}, True
+            try:
+                for name, data in files.items():
+                    _write_atomically(self.dir / name, data() if callable(data) else data)
+            except OSError as exc:  # a full disk: the log still holds everything, the next write retries
+                log.error("could not write the clustering state in %s: %s", self.dir, exc)
+            finally:
+                with self._cond:
+                    self._busy = False
+                    self._cond.notify_all()
+
+
+def _write_atomically(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _published_record(engine: ClusteringEngine) -> bytes:
+    counters = [len(engine), engine.revision] + [engine.modalities[m].next_id for m in MODALITIES]
+    return np.asarray(counters, dtype="<i8").tobytes()
 
 
 class ClusteringState:
@@ -93,62 +162,69 @@ class ClusteringState:
         self.dir.mkdir(parents=True, exist_ok=True)
         self.checkpoint_every = int(checkpoint_every)
         self._log = None
+        self._published = None
+        self._writer = _Writer(self.dir)
         self.unpublished: list[ClusterResult] = []
-        self._snap_at = 0  # situations covered by the newest snapshot on disk
+        self._snap_at = 0  # situations covered by the newest snapshot taken
         self._snap_fits = None  # each modality's fit at that snapshot (a refit since makes one due)
 
     # -- writing -----------------------------------------------------------------------------
     def append(self, situation: str, shapes: np.ndarray, colors: np.ndarray, action: np.ndarray | None) -> None:
-        """Log one situation's validated features (before its result is published)."""
+        """Log one situation's validated features (before it is clustered)."""
+        self.append_many([(situation, (shapes, colors, action))])
+
+    def append_many(self, situations: list) -> None:
+        """Log ``[(situation, (shapes, colors, action)), ...]`` with one flush and fsync."""
         if self._log is None:
             self._log = open(self.dir / LOG_NAME, "ab")
-        rec = {"situation": situation, "shapes": _pack(shapes), "colors": _pack(colors),
-               "action": _pack(action)}
-        self._log.write(msgpack.packb(rec, use_bin_type=True))
+        for situation, (shapes, colors, action) in situations:
+            rec = {"situation": situation, "shapes": _pack(shapes), "colors": _pack(colors),
+                   "action": _pack(action)}
+            self._log.write(msgpack.packb(rec, use_bin_type=True))
         self._log.flush()
         os.fsync(self._log.fileno())
 
-    def save_ids(self, engine: ClusteringEngine) -> None:
-        """Write every modality's IDs, the ID counters and the revision, atomically."""
-        arrays = {"revision": np.array(engine.revision), "situations": np.array(len(engine))}
-        for m in MODALITIES:
-            mod = engine.modalities[m]
-            arrays[f"{m}_ids"] = mod.ids.astype(np.int64)
-            arrays[f"{m}_next"] = np.array(mod.next_id)
-        tmp = self.dir / (IDS_NAME + ".tmp")
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.dir / IDS_NAME)
-
     def save(self, engine: ClusteringEngine) -> None:
-        """After each run, before its result is published: the IDs, and a snapshot when due."""
-        self.save_ids(engine)
+        """After each run, once its result went out: record it as published, hand the IDs to the
+        writer thread, and snapshot when due."""
+        self.mark_published(engine)
+        self._writer.put(IDS_NAME, _ids_maker(engine))
         if (_fits(engine) != self._snap_fits
                 or len(engine) - self._snap_at >= self.checkpoint_every):
-            self.write_snapshot(engine)
+            self.write_snapshot(engine, wait=False)
 
-    def write_snapshot(self, engine: ClusteringEngine) -> None:
-        """Write :meth:`ClusteringEngine.snapshot` atomically (every situation in it is logged)."""
+    def mark_published(self, engine: ClusteringEngine) -> None:
+        """Record that the results of the engine's situations so far went out (``published``)."""
+        if self._published is None:
+            fd = os.open(self.dir / PUBLISHED_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+            self._published = os.fdopen(fd, "r+b", buffering=0)
+        os.pwrite(self._published.fileno(), _published_record(engine), 0)
+
+    def write_snapshot(self, engine: ClusteringEngine, wait: bool = True) -> None:
+        """Snapshot the engine (:meth:`ClusteringEngine.snapshot`, every situation in it logged)
+        and its IDs; ``wait=False`` leaves the writing to the writer thread."""
         if not len(engine):
             return
-        snap = dict(engine.snapshot(), format=SNAPSHOT_FORMAT)
-        tmp = self.dir / (SNAPSHOT_NAME + ".tmp")
-        with open(tmp, "wb") as f:
-            pickle.dump(snap, f, protocol=pickle.HIGHEST_PROTOCOL)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.dir / SNAPSHOT_NAME)
+        snap = pickle.dumps(dict(engine.snapshot(), format=SNAPSHOT_FORMAT), protocol=pickle.HIGHEST_PROTOCOL)
+        self._writer.put(IDS_NAME, _ids_maker(engine))
+        self._writer.put(SNAPSHOT_NAME, snap)
         self._snap_at, self._snap_fits = len(engine), _fits(engine)
+        if wait:
+            self._writer.flush()
+
+    def flush(self) -> None:
+        """Return once every snapshot taken so far is on disk."""
+        self._writer.flush()
 
     def close(self, engine: ClusteringEngine | None = None) -> None:
-        """Close the log; given the (idle) engine, snapshot it first so a restart replays nothing."""
+        """Close the files; given the (idle) engine, snapshot it first so a restart replays nothing."""
         if engine is not None and len(engine) != self._snap_at:
-            self.write_snapshot(engine)
-        if self._log is not None:
-            self._log.close()
-            self._log = None
+            self.write_snapshot(engine, wait=False)
+        self._writer.flush()
+        for f in (self._log, self._published):
+            if f is not None:
+                f.close()
+        self._log = self._published = None
 
     # -- reading -----------------------------------------------------------------------------
     def records(self):
@@ -181,7 +257,9 @@ class ClusteringState:
         self.unpublished = []
         saved = self._read_ids()
         snap = self._read_snapshot()
-        done = int(saved["situations"]) if saved is not None else 0  # situations whose run was saved
+        published = self._read_published()
+        covered = int(saved["situations"]) if saved is not None else -1  # situations ids.npz covers
+        done = max(covered, published[0] if published is not None else 0)  # situations published
         replay = snap is not None or saved is None
         at = snap["situations"] if snap is not None else 0  # where the snapshot goes on
         restored = snap is None
@@ -189,13 +267,13 @@ class ClusteringState:
         for situation, shapes, colors, action in self.records():
             if replay and not restored and n == at:
                 restored = replay = self._restore(engine, snap)
-                if restored and n == done and not self._check(engine, saved):
-                    engine.restore_ids(**_saved_ids(saved))
+                if restored and n == covered and not self._check(engine, saved):
+                    engine.restore_ids(**_saved_ids(saved, published))
             if replay and restored:
                 result = engine.commit(situation, *_stored_arrays(shapes, colors), action)
                 n += 1
-                if n == done and not self._check(engine, saved):
-                    engine.restore_ids(**_saved_ids(saved))
+                if n == covered and not self._check(engine, saved):
+                    engine.restore_ids(**_saved_ids(saved, published))
                 if n > done:
                     self.unpublished.append(result)
             else:
@@ -208,11 +286,23 @@ class ClusteringState:
         if not replay:
             log.warning("no usable engine snapshot in %s: IDs continue from ids.npz, but the next runs "
                         "recluster everything and may differ from an uninterrupted run", self.dir)
-            engine.restore_ids(**_saved_ids(saved))
+            engine.restore_ids(**_saved_ids(saved, published))
             self.unpublished = []
         self._snap_at = at if (snap is not None and replay) else 0
         self._snap_fits = None  # the first save after a restart writes a snapshot
         return n
+
+    def _read_published(self) -> tuple[int, int, dict] | None:
+        """``(situations, revision, next ID per modality)`` of the last published run, or None."""
+        path = self.dir / PUBLISHED_NAME
+        if not path.exists():
+            return None
+        raw = path.read_bytes()
+        if len(raw) != 8 * (2 + len(MODALITIES)):
+            log.warning("ignoring %s: %d bytes, not a published record", path, len(raw))
+            return None
+        v = np.frombuffer(raw, dtype="<i8").tolist()
+        return v[0], v[1], dict(zip(MODALITIES, v[2:]))
 
     def _read_ids(self) -> dict | None:
         path = self.dir / IDS_NAME
@@ -258,6 +348,22 @@ class ClusteringState:
         return True
 
 
+def _ids_maker(engine: ClusteringEngine):
+    """What makes ``ids.npz`` (every modality's IDs, the ID counters, the revision, the situations
+    covered) from copies taken now: the copying is the worker's, the formatting the writer's."""
+    arrays = {"revision": np.array(engine.revision), "situations": np.array(len(engine))}
+    for m in MODALITIES:
+        mod = engine.modalities[m]
+        arrays[f"{m}_ids"] = mod.ids.astype(np.int64)  # a copy
+        arrays[f"{m}_next"] = np.array(mod.next_id)
+
+    def make() -> bytes:
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        return buf.getvalue()
+    return make
+
+
 def _fits(engine: ClusteringEngine) -> tuple:
     """One value per modality that changes when it refits (a new fit is worth a snapshot)."""
     return tuple(mod.fit_info.n for mod in engine.modalities.values())
@@ -272,9 +378,16 @@ def _stored_arrays(shapes, colors):
     return shapes, colors
 
 
-def _saved_ids(saved: dict | None) -> dict:
+def _saved_ids(saved: dict | None, published: tuple | None = None) -> dict:
+    """:meth:`ClusteringEngine.restore_ids` arguments from ``ids.npz``, with the revision and ID
+    counters raised to the last published run's (IDs handed out after the ids were written)."""
     if saved is None:
-        return {"revision": 0, "ids": {m: np.empty(0, np.int64) for m in MODALITIES},
-                "next_ids": {m: 0 for m in MODALITIES}}
-    return {"revision": int(saved["revision"]), "ids": {m: saved[f"{m}_ids"] for m in MODALITIES},
-            "next_ids": {m: int(saved[f"{m}_next"]) for m in MODALITIES}}
+        out = {"revision": 0, "ids": {m: np.empty(0, np.int64) for m in MODALITIES},
+               "next_ids": {m: 0 for m in MODALITIES}}
+    else:
+        out = {"revision": int(saved["revision"]), "ids": {m: saved[f"{m}_ids"] for m in MODALITIES},
+               "next_ids": {m: int(saved[f"{m}_next"]) for m in MODALITIES}}
+    if published is not None:
+        out["revision"] = max(out["revision"], published[1])
+        out["next_ids"] = {m: max(out["next_ids"][m], published[2][m]) for m in MODALITIES}
+    return out
