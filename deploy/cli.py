@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "replay": ("services.perception.cli", "publish recorded PCD clouds on robot/cloud"),
     "vfh": ("services.perception.cli", "the VFH of one object cloud"),
     "evaluate-segmentation": ("services.perception.evaluation", "segment labelled PCD scenes; precision, recall, F1"),
+    "view": ("deploy.view", "watch a running stack in Rerun: scenes, segments, percepts, the lexicon"),
     "experiment": ("experiments.cli", "the paper's experiment: figures, summary.md, summary.json"),
     "corpus": ("services.grounding.corpus", "learn from a word-object corpus; precision, recall, F1"),
 }

@@ -346,6 +346,11 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
                         help="seconds before a situation not yet learned is published again (default 30)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON document")
     parser.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    view = parser.add_mutually_exclusive_group()
+    view.add_argument("--view", action="store_true",
+                      help="watch it learn in Rerun's viewer (spawned; needs groundling[view])")
+    view.add_argument("--view-save", default=None, metavar="FILE.rrd",
+                      help="record what the view shows to a Rerun file instead (no display)")
 
 
 def run(name: str, args: argparse.Namespace) -> int:
@@ -376,6 +381,22 @@ def run(name: str, args: argparse.Namespace) -> int:
     try:
         with zenoh.open(stack.client_config()) as session:
             keys = stack.keys
+            view_subs, recording = [], None
+            if args.view or args.view_save:
+                from deploy.view import StackView, Truth, open_recording, subscribe
+
+                try:
+                    recording = open_recording(save=args.view_save)
+                except RuntimeError as exc:
+                    print(f"groundling demo: {exc}", file=sys.stderr)
+                    return 1
+                played = [scenario[i] for i in range(n)]
+                lexicon: dict[str, str] = {}
+                for s in played:
+                    for unit, concept in zip(s.units, s.concepts):
+                        lexicon.setdefault(unit, concept)
+                truth = Truth({s.situation: s.truth for s in played}, lexicon)
+                view_subs = subscribe(session, keys, StackView(recording, truth=truth))
             driver = ScenarioDriver(session, keys, scenario, timeout=args.timeout)
             t0 = time.monotonic()
 
@@ -393,6 +414,11 @@ def run(name: str, args: argparse.Namespace) -> int:
                 return 130
             mappings = query_mappings(session, keys)
             result = evaluate(session, keys, scenario, report, mappings)
+            if recording is not None:
+                time.sleep(1.0)  # the last situation's update reaches the view too
+                for sub in view_subs:
+                    sub.undeclare()
+                recording.flush()
     finally:
         stack.stop()
     result["restarts"] = {k: v for k, v in stack.restarts.items() if v}

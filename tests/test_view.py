@@ -1,0 +1,84 @@
+"""``groundling demo --view-save``: the demo's first situations recorded to an .rrd, read back with
+Rerun's own reader (``rerun.chunk.RrdReader``)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections import defaultdict
+
+import numpy as np
+import pytest
+
+from conftest import REPO, free_port
+
+rerun = pytest.importorskip("rerun", reason="the view is the optional extra groundling[view] (rerun-sdk)")
+
+N = 10
+
+
+def _columns(chunk, *names: str) -> dict:
+    """The named columns of a chunk that has them, as Python lists."""
+    batch = chunk.to_record_batch()
+    return {name: batch.column(name).to_pylist() for name in names if name in batch.schema.names}
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo-view")
+    rrd = out / "demo.rrd"
+    r = subprocess.run([sys.executable, "-m", "deploy.cli", "demo", "--situations", str(N), "--out", str(out),
+                        "--listen", f"tcp/127.0.0.1:{free_port()}", "--view-save", str(rrd), "--json"],
+                       cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    from rerun.chunk import RrdReader
+
+    chunks = [c for c in RrdReader(rrd).stream() if not c.is_empty]
+    return chunks, json.loads(r.stdout)
+
+
+def test_the_recording_has_every_entity_of_the_view(recording):
+    chunks, result = recording
+    paths = {c.entity_path for c in chunks}
+    for entity in ("/scene/cloud", "/scene/boxes", "/scene/objects/shape", "/scene/objects/color",
+                   "/action/arm_flex", "/action/torso_lift", "/action/subaction", "/situation/utterance",
+                   "/situation/percepts", "/stats/words", "/stats/grounded", "/stats/correct", "/stats/false",
+                   "/lexicon"):
+        assert entity in paths, (entity, sorted(paths))
+    assert result["situations_grounded"] == N
+
+
+def test_one_cloud_per_situation_and_segments_that_are_the_published_objects(recording):
+    chunks, _ = recording
+    clouds, boxes = {}, {}
+    for c in chunks:
+        if c.is_static:
+            continue
+        cols = _columns(c, "situation", "Points3D:class_ids", "Boxes3D:labels")
+        if c.entity_path == "/scene/cloud" and "Points3D:class_ids" in cols:
+            for k, ids in zip(cols["situation"], cols["Points3D:class_ids"]):
+                clouds.setdefault(k, []).append(np.asarray(ids))
+        elif c.entity_path == "/scene/boxes" and "Boxes3D:labels" in cols:
+            for k, labels in zip(cols["situation"], cols["Boxes3D:labels"]):
+                boxes[k] = labels
+    assert sorted(clouds) == list(range(N)) and all(len(v) == 1 for v in clouds.values())
+    assert sorted(boxes) == list(range(N))
+    for k in range(N):
+        ids = clouds[k][0]
+        segments = defaultdict(int)
+        for i in ids[ids >= 2]:  # FIRST_OBJECT
+            segments[int(i) - 2] += 1
+        published = {int(lab.split()[1]): int(lab.split("(")[1].split()[0]) for lab in boxes[k]}
+        assert dict(segments) == published, (k, dict(segments), published)
+
+
+def test_the_percept_entities_name_the_grounded_words(recording):
+    chunks, _ = recording
+    names = []
+    for c in chunks:
+        if c.entity_path == "/scene/objects/shape":
+            cols = _columns(c, "AnnotationContext:context")
+            for infos in cols.get("AnnotationContext:context", []) or []:
+                names += [str(x) for x in (infos or [])]
+    assert any("shape:" in n for n in names), names[:5]
