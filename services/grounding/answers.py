@@ -1,7 +1,7 @@
 """Query answers of one lexicon, read from an immutable view and encoded once per selector.
 
 The grounding worker makes a new :class:`Answers` after every change of a learner (a situation
-learned, a relabel) from the learner's :class:`~services.grounding.engine.LexiconView`, and swaps it
+learned, a relabel) from the learner's :class:`~services.grounding.lexicon.LexiconView`, and swaps it
 in with one assignment. A query thread takes the current one and answers from it: no lock is
 shared with the learner, and the bytes of a selector already asked since the last change are
 sent again as they are (``grounding/mappings`` at 5,000 words is 0.31 MB of msgpack, 0.44 MB of JSON).
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Hashable
 
-from services.grounding.engine import LexiconView
+from services.grounding.lexicon import LexiconView
 
 #: Encoded answers kept per view; the view is replaced after every change, and with it its answers.
 MAX_CACHED = 4096
