@@ -1,4 +1,4 @@
-"""Fit time of the Bayesian baseline (services/grounding/bayes.py): 125 situations x 100 iterations.
+"""Fit time of the Bayesian baseline (experiments/bayes/): 125 situations x 100 iterations.
 
 The situations are the paper's scenario as words (the simulator's vocabulary and sentence frames,
 services/simulator/vocabulary.py) with synthetic Gaussian percepts of the real features' sizes
@@ -30,7 +30,7 @@ import time
 import numpy as np
 from sklearn.metrics import adjusted_rand_score
 
-from services.grounding.bayes import MODALITIES, BayesianGrounder
+from experiments.bayes import MODALITIES, BayesianGrounder
 from services.simulator import vocabulary
 
 DIMS = {"shape": 308, "color": 28, "action": 30}

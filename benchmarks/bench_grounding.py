@@ -95,8 +95,9 @@ def time_naive(learner: CrossSituationalLearner, stream: Stream, reps: int
         words, percepts = stream.situation()
         t, c = time.perf_counter(), time.process_time()
         learner.partial_fit(f"n{r}", percepts, tokens=words)
-        nw, npc = len(learner._units), len(learner._percepts)
-        naive_paper_grounding(learner._wo[:nw], learner._po[:npc], learner._wp[:nw, :npc])
+        counts = learner.counts
+        nw, npc = len(counts.units), len(counts.percepts)
+        naive_paper_grounding(counts.wo[:nw], counts.po[:npc], counts.wp[:nw, :npc])
         wall.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return wall, cpu
@@ -125,7 +126,7 @@ def main() -> None:
         t = time.perf_counter()
         refined.mappings()
         t_map = (time.perf_counter() - t) * 1000
-        print(f"{n:>10} {len(refined._units):>6} {rw:>7.2f} [{rc:>6.2f}] {pw:>7.1f} [{pc:>6.1f}] "
+        print(f"{n:>10} {len(refined.counts.units):>6} {rw:>7.2f} [{rc:>6.2f}] {pw:>7.1f} [{pc:>6.1f}] "
               f"{nw_:>8.0f} [{nc:>7.0f}] {nc / rc:>13.0f} {nc / pc:>11.1f} {t_map:>10.1f}"
               f"   (fill {fill_s:.0f} s; {reps} reps refined, {args.naive_reps} naive)", flush=True)
 

@@ -15,7 +15,7 @@ learned. Then, for each of ``n_orderings`` seeded orderings of the 125 situation
   every situation. The **60/40** split is scored after the first 75 situations of the ordering,
   tested on its last 50; the **all** split after all 125, tested on all 125. (The first 75 steps of
   the all run are the 60/40 run: the cores are deterministic, so one pass gives both.)
-- **baseline** — the Bayesian grounding model (:mod:`services.grounding.bayes`), batch-fitted on the
+- **baseline** — the Bayesian grounding model (:mod:`experiments.bayes`), batch-fitted on the
   same learned situations (the first 75, or all 125) with the same features and the instructions'
   word units, then tested on the same situations.
 
@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from common.messages import PointCloud, decode, encode
+from experiments.bayes import BayesianGrounder
 from services.actions.features import extract as extract_action
 from services.clustering.engine import ClusteringEngine
 from services.grounding.engine import CrossSituationalLearner
@@ -422,15 +423,6 @@ def cluster_quality(percepts: dict[str, Sequence[str]], truth: dict[str, dict[st
 
 
 # --------------------------------------------------------------------------- baseline
-def _baseline_class():
-    """The Bayesian baseline's class, or None while it does not exist."""
-    try:
-        from services.grounding.bayes import BayesianGrounder
-    except ImportError:
-        return None
-    return BayesianGrounder
-
-
 def _baseline_features(feat: SituationFeatures) -> dict[str, np.ndarray]:
     out = {"action": feat.action}
     if feat.objects:
@@ -440,11 +432,8 @@ def _baseline_features(feat: SituationFeatures) -> dict[str, np.ndarray]:
 
 
 def run_baseline(scenario: Scenario, features: Sequence[SituationFeatures], order: Sequence[int],
-                 lexicon: dict[str, str], seed: int = 0, n_iter: int = 100) -> dict[str, SplitResult] | None:
-    """Fit the Bayesian baseline on each split's learned situations and test it; None when it is absent."""
-    cls = _baseline_class()
-    if cls is None:
-        return None
+                 lexicon: dict[str, str], seed: int = 0, n_iter: int = 100) -> dict[str, SplitResult]:
+    """Fit the Bayesian baseline on each split's learned situations and test it."""
     n = len(order)
     n_train = int(round(TRAIN_SHARE * n))
     results = {}
@@ -452,7 +441,7 @@ def run_baseline(scenario: Scenario, features: Sequence[SituationFeatures], orde
         learned = [scenario[i] for i in learned_idx]
         batch = [{"situation": s.situation, "tokens": list(s.units), "features": _baseline_features(features[i])}
                  for s, i in zip(learned, learned_idx)]
-        model = cls(n_iter=n_iter, seed=seed).fit(batch)
+        model = BayesianGrounder(n_iter=n_iter, seed=seed).fit(batch)
         assigned = {s.situation: p for s, p in zip(learned, model.situation_percepts())}
         majority = majority_concepts(assigned, {s.situation: s.truth for s in learned})
         c, f = score_mappings(model.mappings(), majority, lexicon)
@@ -499,7 +488,7 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
 
     scenario = Scenario(seed)
     lexicon = scenario.lexicon()
-    has_baseline = baseline and _baseline_class() is not None
+    has_baseline = baseline
     n = len(scenario)
     total = (0 if features is not None else n) + n_orderings * n + (n_orderings * 2 if has_baseline else 0)
     seconds = {}
@@ -527,8 +516,7 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
                 base.append(run_baseline(scenario, features, order, lexicon, seed=seed + k))
                 bar.update(2)
         seconds["baseline"] = time.perf_counter() - t
-    reason = ("" if has_baseline else "disabled (--no-baseline)" if not baseline
-              else "services.grounding.bayes.BayesianGrounder is not available")
+    reason = "" if has_baseline else "disabled (--no-baseline)"
     return ExperimentResult(seed, results, base, lexicon, list(features), _occurrences(list(scenario)), seconds, reason)
 
 

@@ -1,4 +1,4 @@
-"""The Bayesian baseline (services/grounding/bayes.py) on synthetic situations with a known lexicon.
+"""The Bayesian baseline (experiments/bayes/) on synthetic situations with a known lexicon.
 
 The synthetic scenario mirrors the paper's: 5 shapes x 5 colours x 5 actions, every combination once,
 synonyms per concept (multiword units as single tokens), the frames "action the colour shape" and
@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 from sklearn.metrics import adjusted_rand_score
 
-from services.grounding.bayes import MODALITIES, BayesianGrounder, _GaussianComponents, _NIWPrior
+from experiments.bayes import MODALITIES, BayesianGrounder
+from experiments.bayes.dirichlet import log_dirmult
+from experiments.bayes.gaussians import GaussianComponents, NIWPrior
 
 LEXICON = {
     "shape": {"bottle": ["coke", "soda", "pepsi", "coca cola"], "cup": ["cup", "mug"],
@@ -173,8 +175,8 @@ def test_student_t_downdate_matches_recomputation():
     rng = np.random.default_rng(0)
     d = 4
     x = rng.normal(size=(30, d))
-    prior = _NIWPrior(np.zeros(d), 0.01, d + 2.0, np.eye(d) * 0.3)
-    comps = _GaussianComponents(x, np.ones(30, dtype=bool), 3, prior)
+    prior = NIWPrior(np.zeros(d), 0.01, d + 2.0, np.eye(d) * 0.3)
+    comps = GaussianComponents(x, np.ones(30, dtype=bool), 3, prior)
     z = rng.integers(0, 3, 30)
     z[0] = 2
     z[1:] = np.where(z[1:] == 2, 0, z[1:])  # component 2 holds situation 0 alone
@@ -187,8 +189,8 @@ def test_student_t_downdate_matches_recomputation():
         comps.add(i, z[i])
         np.testing.assert_allclose(fast, slow, rtol=1e-10, atol=1e-10)
     # and the cached predictive is a proper Student-t: it integrates to about one in 1-D
-    one = _GaussianComponents(rng.normal(size=(5, 1)), np.ones(5, dtype=bool), 1,
-                              _NIWPrior(np.zeros(1), 0.01, 3.0, np.eye(1)))
+    one = GaussianComponents(rng.normal(size=(5, 1)), np.ones(5, dtype=bool), 1,
+                             NIWPrior(np.zeros(1), 0.01, 3.0, np.eye(1)))
     for i in range(5):
         one.add(i, 0)
     grid = np.linspace(-60, 60, 60001)
@@ -227,16 +229,14 @@ def _canonical(labels) -> tuple[int, ...]:
 
 def _exact_partition_posterior(model, k: int = 0) -> dict[tuple[int, ...], float]:
     """log p(partition of modality k's situations) by enumerating every labeling (no words)."""
-    from services.grounding.bayes import _log_dirmult
-
-    g0 = model._gauss[MODALITIES[k]]
-    n, kk = g0.x.shape[0], model._K[MODALITIES[k]]
+    g0 = model.sampler_.gauss[MODALITIES[k]]
+    n, kk = g0.x.shape[0], model.sampler_.K[MODALITIES[k]]
     total: dict[tuple[int, ...], float] = {}
     for labels in itertools.product(range(kk), repeat=n):
-        comps = _GaussianComponents(g0.x, g0.observed, kk, g0.prior)
+        comps = GaussianComponents(g0.x, g0.observed, kk, g0.prior)
         for i, j in enumerate(labels):
             comps.add(i, j)
-        lp = _log_dirmult(np.bincount(labels, minlength=kk), model.alpha / kk) + comps.log_marginal()
+        lp = log_dirmult(np.bincount(labels, minlength=kk), model.alpha / kk) + comps.log_marginal()
         key = _canonical(labels)
         total[key] = float(np.logaddexp(total.get(key, -np.inf), lp))
     return total
@@ -256,15 +256,16 @@ def test_split_merge_acceptance_is_the_exact_metropolis_hastings_ratio():
     probability 2^-(n - 2), its merge 1; a 2-means split and its merge 1 each."""
     model = _tiny_model(6)
     exact = _exact_partition_posterior(model)
+    sampler = model.sampler_
     rng = np.random.default_rng(4)
     checked = {"split": 0, "merge": 0, "det-split": 0, "det-merge": 0}
     for _ in range(60):
         labels = rng.integers(0, 3, size=6)
-        model._restore(np.stack([labels, np.zeros(6, int), np.zeros(6, int)], axis=1), model._flat_mod.copy())
+        sampler.restore(np.stack([labels, np.zeros(6, int), np.zeros(6, int)], axis=1), sampler.flat_mod.copy())
         i, j = (int(v) for v in rng.choice(6, size=2, replace=False))
         for deterministic in (False, True):
-            state = model._z[:, 0].copy()
-            proposal = model._propose_split_merge(0, i, j, deterministic, rng)
+            state = model.sampler_.z[:, 0].copy()
+            proposal = sampler._propose_split_merge(0, i, j, deterministic, rng)
             if proposal is None:
                 continue
             moved, src, dst, log_ratio = proposal
@@ -278,10 +279,10 @@ def test_split_merge_acceptance_is_the_exact_metropolis_hastings_ratio():
             checked[("det-" if deterministic else "") + ("split" if is_split else "merge")] += 1
             if deterministic and is_split:
                 # the 2-means merge of exactly that split is proposed back, with the inverse ratio
-                model._move_situations(0, moved, src, dst)
-                back = model._propose_split_merge(0, i, j, True, rng)
+                sampler._move_situations(0, moved, src, dst)
+                back = sampler._propose_split_merge(0, i, j, True, rng)
                 assert back is not None and math.isclose(back[3], -log_ratio, rel_tol=1e-9, abs_tol=1e-9)
-                model._move_situations(0, moved, dst, src)
+                sampler._move_situations(0, moved, dst, src)
     assert min(checked.values()) >= 3, checked
 
 
@@ -294,12 +295,12 @@ def test_sweeps_sample_the_exact_posterior_of_a_tiny_problem():
     exact = {key: p / norm for key, p in exact.items()}
     assert len(exact) == 14  # the 15 partitions of four, less the one with four blocks (K = 3)
     rng = np.random.default_rng(1)
-    model.split_merge = 2
+    model.sampler_.split_merge = 2
     seen: dict[tuple[int, ...], int] = {}
     n = 1500
     for _ in range(n):
-        model._sweep(rng)
-        key = _canonical(model._z[:, 0])
+        model.sampler_.sweep(rng)
+        key = _canonical(model.sampler_.z[:, 0])
         seen[key] = seen.get(key, 0) + 1
     tv = 0.5 * sum(abs(seen.get(key, 0) / n - p) for key, p in exact.items())
     assert tv < 0.05, tv

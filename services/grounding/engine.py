@@ -154,6 +154,11 @@ class CrossSituationalLearner:
     def n_situations(self) -> int:
         return self._n_situations
 
+    @property
+    def counts(self) -> CooccurrenceCounts:
+        """The co-occurrence statistics (read them; the learner alone writes them)."""
+        return self._counts
+
     def __contains__(self, situation: object) -> bool:
         """Whether ``situation`` has been learned (the grounding service uses it to drop repeats early)."""
         return str(situation) in self._situations
