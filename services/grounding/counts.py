@@ -92,10 +92,7 @@ class CooccurrenceCounts:
         """The index of unit ``name``, added when new."""
         i = self.unit_index.get(name)
         if i is None:
-            i = len(self.units)
-            self.units.append(name)
-            self.unit_index[name] = i
-            self._names_w.add(name)
+            i = _append(name, self.units, self.unit_index, self._names_w)
             self.multiword.add(name)
             if i >= len(self.wo):
                 n = 2 * len(self.wo)
@@ -107,10 +104,7 @@ class CooccurrenceCounts:
         """The index of percept ``name``, added when new."""
         i = self.percept_index.get(name)
         if i is None:
-            i = len(self.percepts)
-            self.percepts.append(name)
-            self.percept_index[name] = i
-            self._names_p.add(name)
+            i = _append(name, self.percepts, self.percept_index, self._names_p)
             if i >= len(self.po):
                 n = 2 * len(self.po)
                 self.po = np.concatenate([self.po, np.zeros(n - len(self.po), dtype=np.int64)])
@@ -171,3 +165,12 @@ class CooccurrenceCounts:
         for head, chain in phrases.items():
             names[head] = " ".join(self.units[m] for m in chain)
         return names
+
+
+def _append(name: str, names: list[str], index: dict[str, int], order: NameOrder) -> int:
+    """Give the new ``name`` the next index; returns it."""
+    i = len(names)
+    names.append(name)
+    index[name] = i
+    order.add(name)
+    return i
