@@ -131,6 +131,8 @@ class CrossSituationalLearner:
     ----------
     n_situations : int
         Situations learned so far.
+    counts : CooccurrenceCounts
+        The co-occurrence statistics (``WO``, ``PO``, ``WP``, the vocabulary), read-only.
     """
 
     def __init__(self, mode: str = "refined", **params):
