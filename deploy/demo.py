@@ -19,7 +19,6 @@ import argparse
 import json
 import logging
 import math
-import signal
 import sys
 import threading
 import time
@@ -32,6 +31,7 @@ import zenoh
 from common.keys import Keys
 from common.delivery import declare_publisher
 from common.messages import Interpretation, Mappings, PerceptClusters, decode, encode
+from common.runtime import configure_logging, stop_on_signals
 from common.wire import ContractError, unpackb
 from common.zenoh_config import DEFAULT_ENDPOINT
 
@@ -349,16 +349,13 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
 
 
 def run(name: str, args: argparse.Namespace) -> int:
-    logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
-                        format="%(asctime)s demo %(levelname)s %(message)s")
+    configure_logging("demo", args.log_level)
     from services.simulator.scenario import Scenario
 
     from deploy.launcher import Stack
 
     out = Path(args.out)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _f: stop.set())
+    stop = stop_on_signals()
     scenario = Scenario(args.seed)
     n = max(1, min(args.situations, len(scenario)))
     say = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))

@@ -32,6 +32,7 @@ from pathlib import Path
 import zenoh
 
 from common.keys import Keys
+from common.runtime import configure_logging, stop_on_signals, wait_for_stop
 from common.zenoh_config import DEFAULT_ENDPOINT
 from deploy.deployment import ETC, Deployment, load_deployment, local_endpoint, materialize
 from deploy.router import router_token
@@ -401,11 +402,8 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
 
 
 def run(name: str, args: argparse.Namespace) -> int:
-    logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
-                        format="%(asctime)s launcher %(levelname)s %(message)s")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _f: stop.set())
+    configure_logging("launcher", args.log_level)
+    stop = stop_on_signals(log)
     try:
         services = [] if args.no_services else args.service
         connect = args.connect or ([DEFAULT_ENDPOINT] if args.no_router else None)
@@ -418,10 +416,7 @@ def run(name: str, args: argparse.Namespace) -> int:
     log.info("up: router at %s; services %s; logs in %s; Ctrl-C stops", stack.endpoint,
              ", ".join(n for n in stack.processes if n != "router") or "none", stack.run_dir)
     try:
-        # A timed wait: a signal may land on one of Zenoh's threads, and Python runs its handler
-        # only when the main thread next runs bytecode (an untimed wait never returns).
-        while not stop.wait(0.2):
-            pass
+        wait_for_stop(stop)
     finally:
         stack.stop()
     return 0

@@ -8,14 +8,11 @@ ordinary Zenoh JSON5 configuration. Once it listens it declares the liveliness t
 from __future__ import annotations
 
 import argparse
-import os
-import signal
 import sys
-import threading
 
 import zenoh
 
-from common.runtime import configure_logging
+from common.runtime import configure_logging, stop_on_signals, wait_for_stop
 from common.zenoh_config import build_config
 
 
@@ -39,19 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     args = p.parse_args(argv)
     log = configure_logging(f"router[{args.name}]", args.log_level)
-    stop = threading.Event()
-
-    def _on_signal(signum, _frame) -> None:
-        if stop.is_set():
-            os._exit(1)  # asked twice: the first stop is stuck, leave now
-        stop.set()
-        # Nobody may be left to SIGKILL a stuck router (its launcher died): end it ourselves.
-        watchdog = threading.Timer(CLOSE_TIMEOUT, lambda: os._exit(1))
-        watchdog.daemon = True  # a clean stop is not held up by it
-        watchdog.start()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _on_signal)
+    # Nobody may be left to SIGKILL a stuck router (its launcher died): it ends itself.
+    stop = stop_on_signals(log, exit_after=CLOSE_TIMEOUT)
     listen = args.listen or ([] if args.zenoh_config else ["tcp/127.0.0.1:7447"])
     try:
         conf = build_config("router", listen=listen, connect=args.connect or (), config_file=args.zenoh_config)
@@ -63,10 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         token = session.liveliness().declare_token(router_token(args.name))
         log.info("routing (zid %s), listening on %s", session.zid(),
                  conf.get_json("listen/endpoints"))
-        # A timed wait: a signal may land on one of Zenoh's threads, and Python runs its handler
-        # only when the main thread next runs bytecode (an untimed wait never returns).
-        while not stop.wait(0.2):
-            pass
+        wait_for_stop(stop)
         token.undeclare()
     log.info("stopped")
     return 0

@@ -1,14 +1,15 @@
 """The actions service: ``robot/joints`` chunks in, ``features/action`` out.
 
-The Zenoh callback only decodes and hands the chunk to the assembler (under a lock); a worker
-thread polls the assembler a few times a second, runs the pipeline on every complete stream and
-publishes. A bad chunk or a bad stream is logged with its situation and never stops the service.
+The Zenoh callback only decodes and hands the chunk to the node's worker thread, which owns the
+assembler: it adds the chunk, runs the pipeline on every stream that is complete and publishes.
+While a stream is open the worker also looks every ``poll_interval`` seconds with no chunk, since a
+stream completes by time too (its settle time after the end chunk, its quiet time without one). A
+bad chunk or a bad stream is logged with its situation and never stops the service.
 """
 
 from __future__ import annotations
 
 import logging
-import threading
 import time
 
 import zenoh
@@ -16,9 +17,14 @@ import zenoh
 from common.delivery import declare_publisher, declare_subscriber
 from common.keys import Keys
 from common.messages import ActionFeatures, JointSamples, decode, encode
+from common.runtime import Worker
 from common.wire import ContractError
 from services.actions.assembly import ActionAssembler, Assembled
 from services.actions.pipeline import ActionPipeline
+
+#: Decoded chunks waiting for the worker at most; beyond, a chunk is refused with an error. The
+#: simulator sends one chunk per second of motion, so only a flood comes near it.
+MAX_WAITING_CHUNKS = 10_000
 
 
 class ActionsNode:
@@ -32,7 +38,7 @@ class ActionsNode:
     pipeline : ActionPipeline
     log : logging.Logger
     poll_interval : float
-        Seconds between assembler polls.
+        Seconds between assembler polls while a stream is open and no chunk comes.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, assembler: ActionAssembler, pipeline: ActionPipeline,
@@ -40,11 +46,9 @@ class ActionsNode:
         self.session, self.keys, self.log = session, keys, log
         self.assembler, self.pipeline = assembler, pipeline
         self.poll_interval = poll_interval
-        self.lock = threading.Lock()
-        self.stopping = threading.Event()
         self.publisher = declare_publisher(session, keys.action_features)
-        self.worker = threading.Thread(target=self._work, name="actions-worker", daemon=True)
-        self.worker.start()
+        self.worker = Worker("actions-worker", self._add, log, maxsize=MAX_WAITING_CHUNKS, on_idle=self._poll,
+                             timeout=lambda: self.poll_interval if self.assembler.pending else None)
         self.subscriber = declare_subscriber(session, keys.joints, self._on_joints)
 
     def _on_joints(self, sample: zenoh.Sample) -> None:
@@ -57,25 +61,27 @@ class ActionsNode:
             self.log.error("dropped JointSamples on %s: undecodable (%s: %s)", sample.key_expr,
                            type(exc).__name__, exc)
             return
+        if not self.worker.put(msg):
+            self.log.error("situation %s: chunk dropped: %d chunks already wait for the worker", msg.situation,
+                           MAX_WAITING_CHUNKS)
+
+    def _add(self, msg: JointSamples) -> None:
         try:
-            with self.lock:
-                status = self.assembler.add(msg.situation, msg.t, msg.channels, msg.subaction, msg.end,
-                                            time.monotonic())
+            status = self.assembler.add(msg.situation, msg.t, msg.channels, msg.subaction, msg.end,
+                                        time.monotonic())
         except ValueError as exc:
             self.log.error("situation %s: chunk dropped: %s", msg.situation, exc)
             return
-        except Exception:  # one bad chunk must not raise into Zenoh's callback thread
+        except Exception:  # one bad chunk must not stop the stream's others
             self.log.exception("situation %s: chunk failed", msg.situation)
             return
         if status != "added":
             self.log.debug("situation %s: %s chunk ignored", msg.situation, status)
+        self._poll()
 
-    def _work(self) -> None:
-        while not self.stopping.wait(self.poll_interval):
-            with self.lock:
-                ready = self.assembler.poll(time.monotonic())
-            for stream in ready:
-                self._finish(stream)
+    def _poll(self) -> None:
+        for stream in self.assembler.poll(time.monotonic()):
+            self._finish(stream)
 
     def _finish(self, stream: Assembled) -> None:
         try:
@@ -98,12 +104,9 @@ class ActionsNode:
             self.log.exception("situation %s: failed", stream.situation)
 
     def close(self) -> None:
-        """Stop polling; streams still incomplete are processed with what they have."""
+        """Add the chunks received; streams still incomplete are processed with what they have."""
         self.subscriber.undeclare()
-        self.stopping.set()
-        self.worker.join(5.0)
-        with self.lock:
-            rest = self.assembler.flush()
-        for stream in rest:
-            self._finish(stream)
+        if self.worker.close(drain=True, timeout=5.0):
+            for stream in self.assembler.flush():
+                self._finish(stream)
         self.publisher.undeclare()

@@ -14,10 +14,9 @@ its namespace's keys (:mod:`services.grounding.pooled`).
 from __future__ import annotations
 
 import logging
-import queue
+import re
 import threading
 import time
-import re
 from dataclasses import replace
 from urllib.parse import unquote
 
@@ -27,14 +26,13 @@ from common import namespaces as fleet
 from common.delivery import declare_subscriber
 from common.keys import Keys
 from common.messages import PerceptClusters, Utterance, decode
+from common.runtime import Worker
 from common.wire import JSON, MSGPACK, ContractError, dumps_json, packb, unpackb
 from services.grounding.answers import Answers
 from services.grounding.engine import CrossSituationalLearner
 from services.grounding.join import HalfJoin, Slot
 from services.grounding.pooled import PooledLearner
 from services.grounding.store import GroundingStore
-
-_STOP = object()
 
 #: Characters of an instruction ``interpret`` grounds at most; a spoken instruction is a sentence,
 #: and the learner's lock is held while it is grounded.
@@ -147,9 +145,10 @@ class GroundingNode:
         self.answers: dict[str | None, Answers] = {}
         self._empty = Answers(CrossSituationalLearner(mode=mode).view())  # a robot with nothing learned yet
         self._refresh_answers()
-        self.inbox: queue.Queue = queue.Queue(maxsize=100_000)
-        self.worker = threading.Thread(target=self._work, name="grounding-worker", daemon=True)
-        self.worker.start()
+        # Half-joined situations expire on the worker too: after every message, and each second
+        # when none comes.
+        self.worker = Worker("grounding-worker", self._work, log, maxsize=100_000, timeout=1.0,
+                             on_idle=self._expire)
         self.updates = session.declare_publisher(keys.updates, encoding=zenoh.Encoding(MSGPACK))
         self.entities = [
             *(declare_subscriber(session, key, self._on_sample(Utterance)) for key in self._keys("robot/utterance")),
@@ -188,28 +187,19 @@ class GroundingNode:
                 self.log.error("dropped %s on %s: undecodable (%s: %s)", cls.__name__, sample.key_expr,
                                type(exc).__name__, exc)
                 return
-            try:
-                self.inbox.put_nowait(msg)
-            except queue.Full:
+            if not self.worker.put(msg):
                 self.log.error("inbox full; dropped %s for situation %s", cls.__name__, msg.situation)
         return handler
 
-    def _work(self) -> None:
-        while True:
-            try:
-                msg = self.inbox.get(timeout=1.0)
-            except queue.Empty:
-                msg = None
-            if msg is _STOP:
-                return
-            try:
-                if isinstance(msg, Utterance):
-                    self._take_utterance(msg)
-                elif isinstance(msg, PerceptClusters):
-                    self._take_clusters(msg)
-                self._expire()
-            except Exception:  # one bad situation must not stop learning
-                self.log.exception("failed to process %r", getattr(msg, "situation", msg))
+    def _work(self, msg: Utterance | PerceptClusters) -> None:
+        try:
+            if isinstance(msg, Utterance):
+                self._take_utterance(msg)
+            else:
+                self._take_clusters(msg)
+        except Exception:  # one bad situation must not stop learning
+            self.log.exception("failed to process %r", msg.situation)
+        self._expire()
 
     def _known(self, situation: str) -> bool:
         return situation in self.learner
@@ -401,8 +391,7 @@ class GroundingNode:
     def close(self) -> None:
         for e in self.entities:
             e.undeclare()
-        self.inbox.put(_STOP)
-        self.worker.join(timeout=10)
+        self.worker.close(drain=True)
         self.updates.undeclare()
         with self.lock:
             self.store.write_snapshot(self._snapshot())

@@ -22,12 +22,10 @@ instead of a minute, and their objects still reach clustering within its join wa
 
 from __future__ import annotations
 
-import collections
 import copy
 import dataclasses
 import logging
 import math
-import threading
 import time
 
 import numpy as np
@@ -37,6 +35,7 @@ from common.delivery import declare_publisher, declare_subscriber
 from common.keys import Keys
 from common.messages import ObjectFeature, ObjectFeatures, PointCloud
 from common.messages import encode as encode_message
+from common.runtime import Worker
 from common.wire import ContractError, unpackb
 from services.perception.pipeline import FrameResult, PerceptionPipeline
 
@@ -62,18 +61,6 @@ def features_message(cloud: PointCloud, result: FrameResult) -> ObjectFeatures:
                for i, o in enumerate(result.objects)]
     plane = NO_PLANE if result.plane is None else [float(x) for x in result.plane]
     return ObjectFeatures(situation=cloud.situation, plane=plane, objects=objects, stamp=cloud.stamp)
-
-
-def process_payload(payload: bytes, pipeline: PerceptionPipeline,
-                    max_bytes: int = PointCloud.max_bytes) -> tuple[ObjectFeatures, bytes]:
-    """Decode one cloud payload, run the pipeline, and encode the result (the service's whole work).
-
-    Raises
-    ------
-    ContractError
-        The payload is not a valid PointCloud.
-    """
-    return process_cloud(decode_cloud(payload, max_bytes), pipeline)
 
 
 def within_point_budget(cloud: PointCloud, max_points: int = MAX_POINTS,
@@ -141,19 +128,14 @@ class PerceptionNode:
         # a situation's objects then depend on its own cloud alone, so a restarted service (a fresh
         # pipeline that gets the delivery cache's last clouds again), a later repeat of a situation,
         # clouds in another order and the offline experiment (a fresh pipeline per situation) give
-        # the same features (issue 8). Clouds of one situation in a row are still tracked.
+        # the same features. Clouds of one situation in a row are still tracked.
         self._initial = copy.deepcopy(pipeline)
         self._spare: PerceptionPipeline | None = None  # the next situation's copy, made while idle
         self._situation: str | None = None
-        self.queue: collections.deque[bytes] = collections.deque()
-        self.queue_size = max(1, int(queue_size))
-        self.dropped = 0
-        self.queued_bytes = 0
-        self.ready = threading.Condition()
-        self.stopping = False
         self.publisher = declare_publisher(session, keys.object_features)
-        self.worker = threading.Thread(target=self._work, name="perception-worker", daemon=True)
-        self.worker.start()
+        # Bounded in count and in bytes (two of the largest payloads), the newest always kept.
+        self.worker = Worker("perception-worker", self.handle, log, maxsize=max(1, int(queue_size)),
+                             max_bytes=2 * max_bytes, overflow="drop_oldest", on_drop=self._dropped)
         # History on: a restarted service gets the clouds still in the publishers' caches again.
         self.subscriber = declare_subscriber(session, keys.cloud, self._on_cloud)
 
@@ -162,62 +144,40 @@ class PerceptionNode:
             self.log.error("dropped PointCloud on %s: payload: %d bytes exceeds the limit of %d", self.keys.cloud,
                            len(sample.payload), self.max_bytes)
             return
-        payload = sample.payload.to_bytes()
-        with self.ready:
-            # Bounded in count and in bytes (two of the largest payloads), the newest always kept.
-            while self.queue and (len(self.queue) >= self.queue_size
-                                  or self.queued_bytes + len(payload) > 2 * self.max_bytes):
-                self.queued_bytes -= len(self.queue.popleft())
-                self.dropped += 1
-                self.log.warning("queue full (%d clouds, %d bytes): dropped the oldest waiting cloud (%d so far)",
-                                 len(self.queue) + 1, self.queued_bytes, self.dropped)
-            self.queue.append(payload)
-            self.queued_bytes += len(payload)
-            self.ready.notify()
+        self.worker.put(sample.payload.to_bytes())
 
-    def _next(self) -> list[bytes] | None:
-        """The next payload in a one-item list (None when stopping)."""
-        with self.ready:
-            while not self.queue and not self.stopping:
-                self.ready.wait()
-            if self.stopping:
+    def _dropped(self, _payload: bytes) -> None:
+        self.log.warning("queue full (%d clouds, %d bytes): dropped the oldest waiting cloud (%d so far)",
+                         len(self.worker), self.worker.queued_bytes, self.worker.dropped)
+
+    def handle(self, payload: bytes) -> ObjectFeatures | None:
+        """Process one cloud payload and publish its features; None when the cloud was refused."""
+        try:
+            start = time.perf_counter()
+            try:
+                cloud = self._budgeted(decode_cloud(payload, self.max_bytes))
+                del payload  # the budgeted cloud holds copies; the (possibly huge) payload can go
+                msg, encoded = process_cloud(cloud, self._pipeline_for(cloud.situation))
+            except ContractError as exc:
+                self.log.error("dropped PointCloud on %s: %s", self.keys.cloud, exc)
                 return None
-            payload = self.queue.popleft()
-            self.queued_bytes -= len(payload)
-            return [payload]
-
-    def _work(self) -> None:
-        # box.pop() hands the payload over with no reference left here, so handle() can free it
-        # once the cloud is decoded and budgeted.
-        while (box := self._next()) is not None:
-            self.handle(box.pop())
+            except ValueError as exc:
+                self.log.error("dropped PointCloud: %s", exc)
+                return None
+            except Exception:  # one bad frame must not stop the service
+                self.log.exception("PointCloud failed")
+                return None
+            if msg.plane == NO_PLANE:
+                self.log.warning("situation %s: no table found, publishing no objects", msg.situation)
+            self.publisher.put(encoded)
+            self.log.info("situation %s: %d objects in %.0f ms", msg.situation, len(msg.objects),
+                          1000 * (time.perf_counter() - start))
+            return msg
+        finally:
             if self._spare is None:
                 # Copying the initial state takes about a millisecond: done here, after the
                 # features are out, not between a cloud's arrival and its features.
                 self._spare = copy.deepcopy(self._initial)
-
-    def handle(self, payload: bytes) -> ObjectFeatures | None:
-        """Process one cloud payload and publish its features; None when the cloud was refused."""
-        start = time.perf_counter()
-        try:
-            cloud = self._budgeted(decode_cloud(payload, self.max_bytes))
-            del payload  # the budgeted cloud holds copies; the (possibly huge) payload can go
-            msg, encoded = process_cloud(cloud, self._pipeline_for(cloud.situation))
-        except ContractError as exc:
-            self.log.error("dropped PointCloud on %s: %s", self.keys.cloud, exc)
-            return None
-        except ValueError as exc:
-            self.log.error("dropped PointCloud: %s", exc)
-            return None
-        except Exception:  # one bad frame must not stop the service
-            self.log.exception("PointCloud failed")
-            return None
-        if msg.plane == NO_PLANE:
-            self.log.warning("situation %s: no table found, publishing no objects", msg.situation)
-        self.publisher.put(encoded)
-        self.log.info("situation %s: %d objects in %.0f ms", msg.situation, len(msg.objects),
-                      1000 * (time.perf_counter() - start))
-        return msg
 
     def _budgeted(self, cloud: PointCloud) -> PointCloud:
         n = cloud.points.shape[0]
@@ -239,8 +199,5 @@ class PerceptionNode:
     def close(self) -> None:
         """Stop taking clouds, finish the one in progress, drop the rest."""
         self.subscriber.undeclare()
-        with self.ready:
-            self.stopping = True
-            self.ready.notify()
-        self.worker.join(10.0)
+        self.worker.close(drain=False)
         self.publisher.undeclare()

@@ -21,7 +21,7 @@ import zenoh
 
 from common.keys import Keys
 from common.messages import encode
-from common.runtime import add_connection_arguments, configure_logging, session_config
+from common.runtime import add_connection_arguments, configure_logging, session_config, stop_on_signals
 from common.wire import MSGPACK
 from services.simulator.scenario import Scenario
 
@@ -131,18 +131,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main_with_args(args: argparse.Namespace) -> int:
     """Run the simulated robot; exits 0 when the scenario is published or on SIGINT/SIGTERM."""
-    import signal
-
     log = configure_logging(NAME, args.log_level)
-    stop = threading.Event()
-
-    def _on_signal(signum, _frame):
-        log.info("received %s, stopping", signal.Signals(signum).name)
-        stop.set()
-
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGINT, _on_signal)
-        signal.signal(signal.SIGTERM, _on_signal)
+    stop = stop_on_signals(log)
     try:
         keys = Keys(args.namespace)
         conf = session_config(args)
