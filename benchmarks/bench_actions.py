@@ -23,6 +23,7 @@ from sklearn.cluster import DBSCAN
 from sklearn.metrics import adjusted_rand_score
 from sklearn.neighbors import NearestNeighbors
 
+from common.runtime import HelpFormatter
 from services.actions.features import extract
 from services.actions.subactions import boundaries_agree, split_automatic, split_by_marks
 from services.simulator.trajectories import ACTIONS, simulate_action
@@ -81,7 +82,7 @@ def robustness(n: int, seeds: int) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=200)
     parser.add_argument("--n", type=int, default=300)
     parser.add_argument("--seeds", type=int, default=3)

@@ -30,6 +30,7 @@ import time
 import numpy as np
 from sklearn.metrics import adjusted_rand_score
 
+from common.runtime import HelpFormatter
 from services.grounding.bayes import MODALITIES, BayesianGrounder
 from services.simulator import vocabulary
 
@@ -72,7 +73,7 @@ def run(n: int, repeats: int, **params) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--sizes", type=int, nargs="+", default=[125, 250, 500])
     parser.add_argument("--iterations", type=int, default=100)

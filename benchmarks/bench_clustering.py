@@ -34,6 +34,7 @@ import numpy as np
 
 from sklearn.metrics import adjusted_rand_score
 
+from common.runtime import HelpFormatter
 from experiments.synthetic import separated
 from services.clustering.engine import MODALITIES, ClusteringEngine, default_configs
 
@@ -97,11 +98,11 @@ def ari_over_time(n: int, every: int, sized: bool, seed: int) -> None:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
     parser.add_argument("--situations", type=int, default=30, help="timed situations per size (incremental)")
     parser.add_argument("--full-situations", type=int, default=None,
-                        help="timed situations per size for the full strategy (default: 30 up to 10k, 3 above)")
+                        help="timed situations per size for the full strategy (when not given: 30 up to 10k, 3 above)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--ari", type=int, default=None, metavar="N",
                         help="instead: ARI per modality while N situations of separated percepts arrive")

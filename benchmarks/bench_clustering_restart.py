@@ -25,6 +25,7 @@ import msgpack
 import numpy as np
 
 from bench_clustering import filled_engine, make_data
+from common.runtime import HelpFormatter
 from services.clustering.engine import ClusteringEngine, default_configs
 from services.clustering.state import LOG_NAME, ClusteringState, _pack
 
@@ -46,7 +47,7 @@ def timed_load(directory: Path) -> float:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000])
     parser.add_argument("--replay", type=int, default=99, help="situations logged after the snapshot")
     parser.add_argument("--seed", type=int, default=0)

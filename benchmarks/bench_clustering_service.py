@@ -33,6 +33,7 @@ import zenoh
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from common.runtime import HelpFormatter  # noqa: E402
 from common.keys import Keys  # noqa: E402
 from common.messages import ActionFeatures, ObjectFeature, ObjectFeatures, PerceptClusters, decode, encode  # noqa: E402
 from common.zenoh_config import build_config  # noqa: E402
@@ -134,13 +135,13 @@ def report(label: str, latency: np.ndarray, lost: int, every: int) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=HelpFormatter)
     p.add_argument("--situations", type=int, default=20000)
     p.add_argument("--rate", type=float, default=100.0, help="situations per second")
     p.add_argument("--every", type=int, default=2000, help="situations per reported block")
     p.add_argument("--baseline", default=None, metavar="REV", help="also run the services of this git revision")
     p.add_argument("--baseline-situations", type=int, default=None,
-                   help="situations for the baseline run (default: as many as --situations)")
+                   help="situations for the baseline run (when not given: as many as --situations)")
     p.add_argument("--drain", type=float, default=60.0, help="seconds to wait for the last answers")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:

@@ -23,6 +23,7 @@ import time
 import msgpack
 import numpy as np
 
+from common.runtime import HelpFormatter
 from common.namespaces import qualify
 from services.grounding.engine import CrossSituationalLearner
 from services.grounding.pooled import PooledLearner
@@ -50,7 +51,7 @@ def situations(n_robots: int, total: int) -> list[tuple[str, str, list[str], str
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     parser.add_argument("--situations", type=int, default=5000)
     parser.add_argument("--robots", type=int, nargs="+", default=[1, 20, 1000])
     args = parser.parse_args(argv)

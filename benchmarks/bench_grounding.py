@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+from common.runtime import HelpFormatter
 from services.grounding.engine import CrossSituationalLearner
 from services.grounding.selection import exclusive_rounds_reference
 
@@ -103,7 +104,7 @@ def time_naive(learner: CrossSituationalLearner, stream: Stream, reps: int
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
     ap.add_argument("--reps", type=int, default=50, help="timed situations per size (engine)")
     ap.add_argument("--naive-reps", type=int, default=5, help="timed situations per size (naive)")

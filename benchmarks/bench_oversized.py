@@ -33,6 +33,7 @@ import zenoh
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from common.runtime import HelpFormatter  # noqa: E402
 from common.keys import Keys  # noqa: E402
 from common.messages import PointCloud, encode  # noqa: E402
 from common.wire import packb  # noqa: E402
@@ -152,9 +153,9 @@ def measure(code: Path) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.split("\n\n")[0])
     ap.add_argument("--code", action="append", type=Path, default=None, metavar="DIR",
-                    help="code tree(s) to run the services from (default this checkout)")
+                    help="code tree(s) to run the services from (when not given: this checkout)")
     args = ap.parse_args()
     for code in args.code or [REPO]:
         print(f"== {code}")

@@ -19,6 +19,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from common.runtime import HelpFormatter  # noqa: E402
 from services.perception.pcd import read_pcd, write_pcd  # noqa: E402
 
 DATA = REPO.parent / "shared" / "data" / "mosd-learn"
@@ -34,7 +35,7 @@ def median_time(fn, repeats: int) -> float:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 5)))
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()

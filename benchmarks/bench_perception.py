@@ -68,6 +68,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from common.runtime import HelpFormatter  # noqa: E402
 from common.messages import ObjectFeature, ObjectFeatures, PointCloud, decode, encode  # noqa: E402
 from services.perception import pipeline as pipeline_module  # noqa: E402
 from services.perception.pcd import PcdCloud, read_pcd, write_pcd  # noqa: E402
@@ -496,17 +497,17 @@ def med_ms(values) -> float:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 4)),
-                    help="mOSD learn scene numbers (default 0 4 ... 44: boxes, stacked, occluded, cylinders)")
+                    help="mOSD learn scene numbers (the default, every fourth: boxes, stacked, occluded, cylinders)")
     ap.add_argument("--repeats", type=int, default=10, help="tracked frames per scene (cold: a third)")
     ap.add_argument("--tool-repeats", type=int, default=1, help="runs of the PCL chain per scene")
     ap.add_argument("--no-tools", action="store_true", help="skip the PCL tools")
     ap.add_argument("--profile", action="store_true", help="also print the per-step breakdown of ours")
     ap.add_argument("--blas-threads", type=int, default=None, metavar="N",
-                    help="limit numpy's BLAS to N threads for our pipeline (threadpoolctl); default: as is")
+                    help="limit numpy's BLAS to N threads for our pipeline (threadpoolctl; when not given: as is)")
     ap.add_argument("--service-rounds", type=int, default=1, metavar="N",
-                    help="cold frames of each scene through the service process (0: skip; default 1)")
+                    help="cold frames of each scene through the service process (0: skip)")
     ap.add_argument("--baseline", default=None, metavar="REV",
                     help="also run the service of git revision REV (git archive), frame by frame beside ours")
     ap.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the figures as JSON")

@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from common.runtime import HelpFormatter
 from common.zenoh_config import build_config
 from services.grounding.engine import CrossSituationalLearner
 from services.grounding.store import GroundingStore
@@ -108,10 +109,10 @@ def timed_get(session: zenoh.Session, selector: str) -> float:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     parser.add_argument("--words", type=int, default=5000)
     parser.add_argument("--queries", type=int, default=200, help="queries per kind and service")
-    parser.add_argument("--baseline", default=BASELINE, help=f"commit of the baseline code path (default {BASELINE})")
+    parser.add_argument("--baseline", default=BASELINE, help="commit of the baseline code path")
     parser.add_argument("--port", type=int, default=17660)
     args = parser.parse_args(argv)
 

@@ -19,6 +19,7 @@ import time
 import numpy as np
 import open3d as o3d
 
+from common.runtime import HelpFormatter
 from common.messages import encode
 from services.simulator import render
 from services.simulator.scenario import Scenario
@@ -39,7 +40,7 @@ def bare_raycast(scene) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=20)
     args = parser.parse_args()
     scenario = Scenario(0)

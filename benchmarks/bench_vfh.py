@@ -28,6 +28,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from common.runtime import HelpFormatter  # noqa: E402
 from services.perception.normals import estimate_normals  # noqa: E402
 from services.perception.pcd import PcdCloud, read_pcd, write_pcd  # noqa: E402
 from services.perception.vfh import compute_vfh  # noqa: E402
@@ -82,7 +83,7 @@ def time_tool(tool: str, points, normals, tmp: Path, repeats: int) -> tuple[floa
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 4)))
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--tool-repeats", type=int, default=3)

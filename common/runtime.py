@@ -46,16 +46,30 @@ class Closeable(Protocol):
 StartFn = Callable[[zenoh.Session, Keys, argparse.Namespace, logging.Logger], "Closeable | None"]
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """argparse's defaults formatter, every parser's: an option's help ends with its default.
+
+    A default of None, False or an empty list says nothing (an option not given, a flag not
+    set), so it is not shown; where None means something the help says what.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None or action.default is False or action.default == []:
+            return action.help
+        return super()._get_help_string(action)
+
+
 def add_connection_arguments(parser: argparse.ArgumentParser, default_mode: str = "client") -> None:
     """The contract's connection options, shared by services and client commands."""
     parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
-                        help=f"Zenoh endpoint to connect to (repeatable; default {DEFAULT_ENDPOINT} when nothing is given)")
+                        help=f"Zenoh endpoint to connect to (repeatable; {DEFAULT_ENDPOINT} when neither this, --listen "
+                             "nor --zenoh-config is given)")
     parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                        help="Zenoh endpoint to listen on (repeatable; default none)")
+                        help="Zenoh endpoint to listen on (repeatable)")
     parser.add_argument("--mode", choices=("peer", "client"), default=default_mode,
-                        help=f"Zenoh session mode (default {default_mode})")
+                        help="Zenoh session mode")
     parser.add_argument("--namespace", default=None, metavar="NS",
-                        help="key prefix, e.g. hsr1 -> hsr1/robot/cloud (default none)")
+                        help="key prefix, e.g. hsr1 -> hsr1/robot/cloud")
     parser.add_argument("--zenoh-config", default=None, metavar="FILE",
                         help="JSON5 Zenoh configuration to start from (TLS, credentials, ...)")
 
@@ -68,12 +82,14 @@ def session_config(args: argparse.Namespace) -> zenoh.Config:
 
 def service_parser(name: str, description: str, state: bool = False) -> argparse.ArgumentParser:
     """An argument parser with the options every service takes (see the contract)."""
-    parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
+    parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description,
+                                     formatter_class=HelpFormatter)
     add_connection_arguments(parser)
     if state:
         parser.add_argument("--state-dir", default=f"state/{name}", metavar="DIR",
-                            help=f"where state survives restarts (default state/{name})")
-    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+                            help="where state survives restarts")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                        help="least severe log lines written")
     return parser
 
 

@@ -11,6 +11,8 @@ import argparse
 import importlib
 import sys
 
+from common.runtime import HelpFormatter
+
 #: subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("deploy.demo", "the main job: router, every service as a process, the simulated robot, the mappings"),
@@ -30,11 +32,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     """The top-level parser; only the chosen subcommand's module is imported to add its options."""
-    parser = argparse.ArgumentParser(prog="groundling", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="groundling", description=__doc__.splitlines()[0],
+                                     formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = next((a for a in argv if not a.startswith("-")), None)
     for name, (module, help_text) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_text, description=help_text)
+        p = sub.add_parser(name, help=help_text, description=help_text, formatter_class=HelpFormatter)
         if name == chosen:
             importlib.import_module(module).add_arguments(name, p)
     return parser

@@ -30,8 +30,8 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     add_connection_arguments(parser)
     parser.add_argument("--user", default=None, help="Zenoh user name towards a secured router")
     parser.add_argument("--passwords", default=f"{ETC}/passwords.txt", metavar="FILE",
-                        help=f"usrpwd dictionary to read --user's password from (default {ETC}/passwords.txt)")
-    parser.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for answers (default 5)")
+                        help="usrpwd dictionary to read --user's password from")
+    parser.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for answers")
     if name == "query":
         g = parser.add_mutually_exclusive_group()
         g.add_argument("--word", default=None, help="only this word's mapping")

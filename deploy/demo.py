@@ -337,15 +337,16 @@ def print_report(result: dict, figures: list[Path], summary: Path) -> None:
 # -- the command -------------------------------------------------------------------------------------
 
 def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--situations", type=int, default=125, metavar="N", help="situations to play (default all 125)")
-    parser.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
+    parser.add_argument("--situations", type=int, default=125, metavar="N", help="situations to play (125: all)")
+    parser.add_argument("--seed", type=int, default=0, help="scenario seed")
     parser.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
-                        help=f"the embedded router's endpoint (default {DEFAULT_ENDPOINT})")
-    parser.add_argument("--out", default="demo-out", metavar="DIR", help="figures, demo.json, logs (default ./demo-out)")
+                        help="the embedded router's endpoint")
+    parser.add_argument("--out", default="demo-out", metavar="DIR", help="figures, demo.json, logs")
     parser.add_argument("--timeout", type=float, default=30.0, metavar="S",
-                        help="seconds before a situation not yet learned is published again (default 30)")
+                        help="seconds before a situation not yet learned is published again")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON document")
-    parser.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    parser.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                        help="least severe log lines written")
 
 
 def run(name: str, args: argparse.Namespace) -> int:

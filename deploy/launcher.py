@@ -383,22 +383,23 @@ class Stack:
 
 def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default="one-host", metavar="FILE",
-                        help="deployment file: one-host (default), robot, workstation, or a path")
+                        help="deployment file: one-host, robot, workstation, or a path")
     parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                        help=f"router endpoint (repeatable; replaces the config's; one-host default {DEFAULT_ENDPOINT})")
+                        help=f"router endpoint (repeatable; replaces the config's; {DEFAULT_ENDPOINT} in one-host)")
     parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                         help="another router to link to (repeatable; replaces the config's)")
-    parser.add_argument("--namespace", default=None, metavar="NS", help="key prefix of this robot (default none)")
-    parser.add_argument("--etc", default=ETC, metavar="DIR", help=f"certificates and passwords.txt (default {ETC})")
+    parser.add_argument("--namespace", default=None, metavar="NS", help="key prefix of this robot")
+    parser.add_argument("--etc", default=ETC, metavar="DIR", help="certificates and passwords.txt")
     parser.add_argument("--service", action="append", default=None, metavar="NAME",
                         help="run only this service of the deployment (repeatable)")
     parser.add_argument("--no-services", action="store_true", help="run the router only")
     parser.add_argument("--no-router", action="store_true",
-                        help="run the services only, joining the router named by --connect (default "
-                             f"{DEFAULT_ENDPOINT}): one workstation router, one `up` per robot namespace")
-    parser.add_argument("--run-dir", default="run", metavar="DIR", help="logs and materialized configs (default ./run)")
-    parser.add_argument("--state-dir", default="state", metavar="DIR", help="service state (default ./state)")
-    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+                        help="run the services only, joining the router named by --connect ("
+                             f"{DEFAULT_ENDPOINT} when not given): one workstation router, one `up` per robot namespace")
+    parser.add_argument("--run-dir", default="run", metavar="DIR", help="logs and materialized configs")
+    parser.add_argument("--state-dir", default="state", metavar="DIR", help="service state")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                        help="least severe log lines written")
 
 
 def run(name: str, args: argparse.Namespace) -> int:

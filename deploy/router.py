@@ -12,7 +12,7 @@ import sys
 
 import zenoh
 
-from common.runtime import configure_logging, stop_on_signals, wait_for_stop
+from common.runtime import HelpFormatter, configure_logging, stop_on_signals, wait_for_stop
 from common.zenoh_config import build_config
 
 
@@ -26,14 +26,16 @@ def router_token(name: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m deploy.router", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m deploy.router", description=__doc__.splitlines()[0],
+                                formatter_class=HelpFormatter)
     p.add_argument("--zenoh-config", default=None, metavar="FILE", help="JSON5 Zenoh configuration of the router")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help="endpoint to listen on (repeatable; replaces the file's; default tcp/127.0.0.1:7447 without a file)")
+                   help="endpoint to listen on (repeatable; replaces the file's; tcp/127.0.0.1:7447 when there is no file)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                    help="another router to link to (repeatable; replaces the file's)")
-    p.add_argument("--name", default="main", help="name in the liveliness token services/router/NAME (default main)")
-    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    p.add_argument("--name", default="main", help="name in the liveliness token services/router/NAME")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                   help="least severe log lines written")
     args = p.parse_args(argv)
     log = configure_logging(f"router[{args.name}]", args.log_level)
     # Nobody may be left to SIGKILL a stuck router (its launcher died): it ends itself.

@@ -25,6 +25,8 @@ import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
+from common.runtime import HelpFormatter
+
 #: Zenoh users of a deployment: the robot driver (or simulator), each service, the workstation's
 #: router (which dials the robot's router), and operators' clients.
 USERS = ("robot", "perception", "actions", "clustering", "grounding", "workstation", "client")
@@ -111,7 +113,8 @@ def make_test_etc(directory: str | os.PathLike, san: Sequence[str] = ("localhost
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m deploy.security", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m deploy.security", description=__doc__.splitlines()[0],
+                                formatter_class=HelpFormatter)
     p.add_argument("directory", help="where to write certs/ and passwords.txt (e.g. /etc/groundling)")
     p.add_argument("--san", action="append", default=[], metavar="NAME",
                    help="extra DNS name or IP address the host certificates are valid for (repeatable)")

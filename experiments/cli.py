@@ -11,15 +11,15 @@ from pathlib import Path
 
 def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="where summary.json, summary.md and the PNG figures go")
-    parser.add_argument("--orderings", type=int, default=10, help="orderings of the 125 situations (default 10, as the paper)")
-    parser.add_argument("--seed", type=int, default=0, help="scenario and orderings seed (default 0)")
+    parser.add_argument("--orderings", type=int, default=10, help="orderings of the 125 situations (the paper: 10)")
+    parser.add_argument("--seed", type=int, default=0, help="scenario and orderings seed")
     parser.add_argument("--no-baseline", action="store_true", help="skip the Bayesian baseline")
     parser.add_argument("--automatic-split", action="store_true",
                         help="split actions from the joint channels alone, ignoring the teleoperator's marks")
     parser.add_argument("--features-cache", metavar="FILE.npz", default=None,
                         help="reuse the rendered+perceived features stored here (written on first use)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
-                        help="processes rendering and perceiving the situations (default: up to 2)")
+                        help="processes rendering and perceiving the situations (one per CPU, at most 2)")
     parser.add_argument("--perfect-percepts", action="store_true",
                         help="also report the ablation: the grounding engine fed the true concepts (labels) as percepts")
     parser.add_argument("--json", action="store_true", help="print summary.json on standard output")

@@ -45,6 +45,7 @@ import zenoh
 from common.delivery import declare_publisher
 from common.keys import Keys
 from common.messages import ActionFeatures, ObjectFeature, ObjectFeatures, PerceptClusters, Utterance, decode, encode
+from common.runtime import HelpFormatter
 from common.zenoh_config import build_config
 from experiments.paper import majority_concepts, score_mappings
 from services.simulator.vocabulary import ACTIONS, COLORS, SHAPES, ground_truth, scenario
@@ -359,13 +360,14 @@ def run(n_robots: int, per_robot: int, seed: int, out: Path, port: int, timeout:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m experiments.fleet", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m experiments.fleet", description=__doc__.splitlines()[0],
+                                     formatter_class=HelpFormatter)
     parser.add_argument("--robots", type=int, default=20)
     parser.add_argument("--situations", type=int, default=125, help="situations per robot (at most 125)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--port", type=int, default=17650)
     parser.add_argument("--timeout", type=float, default=30.0, help="seconds before a robot publishes a situation again")
-    parser.add_argument("--out", type=Path, default=None, help="directory for logs, state and fleet.json (default: a temporary one)")
+    parser.add_argument("--out", type=Path, default=None, help="directory for logs, state and fleet.json (when not given: a temporary one)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="fleet-") as tmp:

@@ -22,14 +22,14 @@ def start(session, keys, args, log):
 def main(argv: list[str] | None = None) -> int:
     parser = service_parser("grounding", "Cross-situational grounding of words in percepts (Roesler 2020).", state=True)
     parser.add_argument("--learner-mode", choices=("refined", "paper"), default="refined",
-                        help="refined (default): resolves ambiguity inside a situation; paper: Algorithm as written")
+                        help="refined: resolves ambiguity inside a situation; paper: Algorithm as written")
     parser.add_argument("--max-pending", type=int, default=1000,
-                        help="half-joined situations kept while waiting for their other half (default 1000)")
+                        help="half-joined situations kept while waiting for their other half")
     parser.add_argument("--max-pending-mb", type=float, default=16.0, metavar="MB",
-                        help="MiB the half-joined situations may hold; the oldest is dropped beyond (default 16)")
+                        help="MiB the half-joined situations may hold; the oldest is dropped beyond")
     parser.add_argument("--pending-timeout", type=float, default=300.0,
-                        help="seconds a half-joined situation waits before it is dropped (default 300)")
-    parser.add_argument("--snapshot-every", type=int, default=200, help="log records between snapshots (default 200)")
+                        help="seconds a half-joined situation waits before it is dropped")
+    parser.add_argument("--snapshot-every", type=int, default=200, help="log records between snapshots")
     parser.add_argument("--no-fsync", action="store_true", help="do not fsync each record (survives crashes, not power cuts)")
     fleet.add_argument(parser)
     args = parser.parse_args(argv)

@@ -239,16 +239,16 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", type=Path, help="corpus in the three-line format")
     parser.add_argument("--gold", type=Path, help="gold lexicon (word OBJECT a line): print P/R/F1")
     parser.add_argument("--min-confidence", type=float, default=MIN_CONFIDENCE,
-                        help=f"lexicon rule: minimum confidence (default {MIN_CONFIDENCE})")
+                        help="lexicon rule: minimum confidence")
     parser.add_argument("--max-chance", type=float, default=None,
-                        help="lexicon rule: maximum chance probability of a pair (default: "
+                        help="lexicon rule: maximum chance probability of a pair (when not given: "
                              "--family-error over the number of words tested)")
     parser.add_argument("--family-error", type=float, default=FAMILY_ERROR,
-                        help=f"lexicon rule: family-wise chance level (default {FAMILY_ERROR})")
+                        help="lexicon rule: family-wise chance level")
     parser.add_argument("--no-inflections", action="store_true",
                         help="lexicon rule: do not fold inflected forms (-s) into one lexeme")
     parser.add_argument("--mode", choices=("refined", "paper"), default="refined",
-                        help="learner mode (default refined)")
+                        help="learner mode")
     parser.add_argument("--json", action="store_true", help="one JSON document on stdout")
 
 

@@ -27,12 +27,12 @@ def start(session, keys, args, log):
 def main(argv: list[str] | None = None) -> int:
     parser = service_parser("perception", "Point clouds to tabletop objects with VFH and colour descriptors.")
     parser.add_argument("--queue-size", type=int, default=DEFAULT_QUEUE, metavar="N",
-                        help=f"clouds waiting at most; beyond, the oldest is dropped (default {DEFAULT_QUEUE})")
+                        help="clouds waiting at most; beyond, the oldest is dropped")
     parser.add_argument("--max-cloud-mb", type=float, default=DEFAULT_MAX_MB, metavar="MB",
-                        help=f"largest PointCloud payload accepted, in MiB (default {DEFAULT_MAX_MB})")
+                        help="largest PointCloud payload accepted, in MiB")
     parser.add_argument("--max-points", type=int, default=640 * 480, metavar="N",
                         help="per-frame point budget of an organized cloud; a larger one is strided down to it, "
-                             "an unorganized one to a third of it (default 307200, a VGA depth image)")
+                             "an unorganized one to a third of it (640 x 480: a VGA depth image)")
     args = parser.parse_args(argv)
     if args.queue_size < 1:
         parser.error("--queue-size must be at least 1")

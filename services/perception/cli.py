@@ -37,29 +37,30 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
                             help="reproduce pcl::VFHEstimation / pcl_vfh_estimation (PCL 1.13) bin for bin")
         parser.add_argument("--json", action="store_true", help='print {"vfh": [308 floats]} only')
         parser.add_argument("--viewpoint", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
-                            help="sensor origin (default: the file's VIEWPOINT; (0,0,0) with --pcl-compat, "
+                            help="sensor origin (when not given: the file's VIEWPOINT; (0,0,0) with --pcl-compat, "
                                  "as pcl_vfh_estimation)")
         parser.add_argument("--k", type=int, default=None,
-                            help="neighbours per normal when the file has no normals (default 20)")
+                            help="neighbours per normal when the file has no normals (when not given: the estimator's DEFAULT_K)")
     elif name == "replay":
         from common.runtime import add_connection_arguments
 
         parser.add_argument("files", nargs="+", metavar="FILE.pcd", help="recorded clouds, published in order")
         add_connection_arguments(parser)
         parser.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
-                            help=f"clouds per second (default {DEFAULT_RATE_HZ:g}; 0 = as fast as possible)")
+                            help="clouds per second (0: as fast as possible)")
         parser.add_argument("--situation-prefix", default=DEFAULT_SITUATION_PREFIX, metavar="P",
-                            help=f"situation = P + file stem (default {DEFAULT_SITUATION_PREFIX!r})")
-        parser.add_argument("--frame", default="camera", help="frame name put in each PointCloud (default camera)")
+                            help="situation = P + file stem")
+        parser.add_argument("--frame", default="camera", help="frame name put in each PointCloud")
         parser.add_argument("--loop", type=int, default=1, metavar="N",
-                            help="publish the whole list N times (default 1)")
+                            help="publish the whole list N times")
         parser.add_argument("--wait-for", action="append", default=[], metavar="SERVICE",
                             help="wait for this service's liveliness token first (repeatable), e.g. perception")
         parser.add_argument("--wait-timeout", type=float, default=30.0, metavar="S",
-                            help="give up waiting after S seconds (default 30)")
+                            help="give up waiting after S seconds")
         parser.add_argument("--json", action="store_true",
                             help='print {"published": n, "situations": [...]} only')
-        parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+        parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                            help="least severe log lines written")
     else:
         raise ValueError(f"services.perception.cli has no subcommand {name!r}")
 

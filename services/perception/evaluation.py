@@ -131,7 +131,7 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true",
                         help="print one JSON document: precision, recall, f1, scenes")
     parser.add_argument("--parts", action="store_true",
-                        help="count each label >= 20 as its own object (default: label // 10)")
+                        help="count each label >= 20 as its own object (without it: label // 10)")
 
 
 def run(name: str, args: argparse.Namespace) -> int:

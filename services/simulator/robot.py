@@ -118,15 +118,16 @@ class SimulatedRobot:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The simulator's options (connection options of the contract included)."""
     add_connection_arguments(parser)
-    parser.add_argument("--seed", type=int, default=0, help="scenario seed: order, scenes, trajectories, sentences (default 0)")
-    parser.add_argument("--pace", type=float, default=1.0, metavar="S", help="seconds between situations (default 1.0)")
-    parser.add_argument("--start", type=int, default=0, help="first situation index (default 0)")
-    parser.add_argument("--count", type=int, default=None, help="number of situations (default: all 125)")
-    parser.add_argument("--chunk-seconds", type=float, default=1.0, help="seconds of joint stream per robot/joints message (default 1.0)")
+    parser.add_argument("--seed", type=int, default=0, help="scenario seed: order, scenes, trajectories, sentences")
+    parser.add_argument("--pace", type=float, default=1.0, metavar="S", help="seconds between situations")
+    parser.add_argument("--start", type=int, default=0, help="first situation index")
+    parser.add_argument("--count", type=int, default=None, help="number of situations (when not given: all from --start on)")
+    parser.add_argument("--chunk-seconds", type=float, default=1.0, help="seconds of joint stream per robot/joints message")
     parser.add_argument("--wait-for", action="append", default=[], metavar="SERVICE",
                         help="wait for this service's liveliness token before publishing (repeatable)")
-    parser.add_argument("--wait-timeout", type=float, default=60.0, help="seconds to wait for --wait-for services (default 60)")
-    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    parser.add_argument("--wait-timeout", type=float, default=60.0, help="seconds to wait for --wait-for services")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                        help="least severe log lines written")
 
 
 def main_with_args(args: argparse.Namespace) -> int:
