@@ -46,7 +46,12 @@ class IncrementalDBSCAN:
         self._eps2 = self.eps * self.eps
         self._x = np.empty((capacity, dim), dtype=np.float64)
         self._count = np.empty(capacity, dtype=np.int64)
-        self._parent = np.empty(capacity, dtype=np.int64)  # union-find over core points
+        # Union-find over core points, in a numpy array rather than scipy's DisjointSet: a new core
+        # point in a dense cluster has tens of thousands of core neighbours, whose roots one
+        # vectorized pass finds (_roots_of) where DisjointSet takes one Python call per element,
+        # and a merge keeps the oldest root, which is the cluster's label (DisjointSet picks the
+        # root by subset size, which would relabel clusters).
+        self._parent = np.empty(capacity, dtype=np.int64)
         self._near = np.empty(capacity, dtype=np.int64)  # nearest core point (border points)
         self._near_d2 = np.empty(capacity, dtype=np.float64)
         self.n = 0

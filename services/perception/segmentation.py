@@ -362,24 +362,32 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
     if heights is not None:
         tops = np.full(n, -np.inf)
         np.maximum.at(tops, flat[labelled], np.nan_to_num(heights.ravel()[labelled], nan=-np.inf))
-    parent = np.arange(n)
-
-    def root(k):
-        while parent[k] != k:
-            k = parent[k]
-        return k
-
-    for (x, y), count in sorted(contacts.items(), key=lambda kv: -kv[1]):
+    joined = []
+    for (x, y), count in contacts.items():
         if count < config.part_contact:
             continue
         similarity = histogram_intersection(hists[x], hists[y])
         level = abs(tops[x] - tops[y]) <= config.top_tolerance and count >= config.colour_contact
         if similarity >= config.colour_identical or (level and similarity >= config.colour_similarity) \
                 or part_of(hists[x], hists[y], sizes[x], sizes[y], config):
-            parent[root(y)] = root(x)
-    roots = np.array([root(k) for k in range(n)])
-    _, compact = np.unique(roots, return_inverse=True)
-    return np.append(compact, -1)[labels]
+            joined.append((x, y))
+    return np.append(joined_blobs(n, joined), -1)[labels]
+
+
+def joined_blobs(n: int, pairs: list[tuple[int, int]]) -> np.ndarray:
+    """The blob each of ``n`` blobs becomes when every pair in ``pairs`` is joined.
+
+    Each pair is decided on the two original blobs alone, never on what was joined before, so the
+    result is the connected components of the graph of pairs.
+
+    Returns
+    -------
+    labels : ndarray of int, shape (n,)
+        0 .. k-1, numbered in the order of each joined blob's lowest original label.
+    """
+    a, b = np.array(pairs, dtype=np.int64).reshape(-1, 2).T
+    graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
 
 
 def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: SegmentationConfig) -> np.ndarray:
@@ -414,13 +422,7 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     with np.errstate(invalid="ignore"):
         apart = np.maximum(0, np.maximum(lo[None, :] - hi[:, None], lo[:, None] - hi[None, :]))
     near = np.hypot(apart[..., 0], apart[..., 1]) <= config.merge_gap_pixels + 1
-    parent = np.arange(n)
-
-    def root(k):
-        while parent[k] != k:
-            k = parent[k]
-        return k
-
+    joined = []
     for a in range(n):
         pa = outline[a]
         for b in np.flatnonzero(near[a, a + 1:]) + a + 1:
@@ -444,11 +446,8 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
                 continue
             occluded = gap & (zb < z0 + (z1 - z0) * t - config.occluder_margin)
             if occluded.sum() >= config.occluder_fraction * gap.sum():
-                parent[root(b)] = root(a)
-    roots = np.array([root(k) for k in range(n)])
-    _, compact = np.unique(roots, return_inverse=True)
-    lut = np.append(compact, -1)
-    return lut[labels]
+                joined.append((a, b))
+    return np.append(joined_blobs(n, joined), -1)[labels]
 
 
 def segment_grid(grid: np.ndarray, candidate: np.ndarray, viewpoint, config: SegmentationConfig,
