@@ -7,7 +7,7 @@ kept: ``x y z``, packed colour (``rgb`` as float or uint, ``rgba`` as uint),
 including fields with ``COUNT > 1`` (e.g. the ``vfh`` field of the files
 ``pcl_vfh_estimation`` writes). Padding fields named ``_`` are skipped.
 
-pypcd4 (a dependency of the project) was not used for reading because it
+pypcd4 (the tests' independent reader) is not used for reading because it
 stores ``COUNT > 1`` fields of binary_compressed files in the wrong order
 (PCL stores each field point-major, pypcd4 reads it element-major) and its
 ascii reader requires single-space separators; its LZF binding (``lzf``,
