@@ -11,7 +11,8 @@ the service's own functions (``services.perception.node``) when that module prov
   second frame on the table plane is tracked (refit) instead of searched;
 - *cold*: a fresh pipeline per frame, so every frame pays the full RANSAC.
 
-PCL, per scene, the chain that the issue's anchor (F1 0.80) describes, with our parameters:
+PCL, per scene, the reference chain (PCL's plane and Euclidean clusters, F1 0.80 on mOSD), with
+our parameters:
 ``pcl_sac_segmentation_plane -thresh <plane distance> -max_it <RANSAC iterations>`` on the scene;
 the points more than ``min_height`` above that plane written as an unorganized cloud (Python glue,
 timed apart and not counted); ``pcl_cluster_extraction -tolerance 0.02 -min/-max <our point
@@ -35,8 +36,9 @@ a shared machine, and the load average before and after.
 router on loopback, and prints the median time from the put on ``robot/cloud`` to the arrival of
 its ``features/object`` (:func:`bench_service`); ``--baseline REV`` runs the service of git
 revision REV (exported with ``git archive``) beside it, frame by frame in turns, so that the two
-medians come from the same machine load. Beside them: the issue's figure before (68 ms) and PCL's
-tools (1.5 s in the issue; this run's, unless ``--no-tools``).
+medians come from the same machine load. Beside them: the reference figures the 20 ms aim was set
+against (68 ms through the service, cold frames; PCL's tools 1.5 s), and this run's PCL tools
+unless ``--no-tools``.
 
 ``--profile`` adds a per-step breakdown of our pipeline (timers around plane, segmentation and
 its steps, walls, VFH, colour, decode, encode; measured in a separate run so that the timers do
@@ -77,7 +79,7 @@ from services.perception.pipeline import PerceptionPipeline  # noqa: E402
 DATA = REPO.parent / "shared" / "data" / "mosd-learn"
 TOOLS = ("pcl_sac_segmentation_plane", "pcl_cluster_extraction", "pcl_normal_estimation", "pcl_vfh_estimation")
 STEPS = ("plane", "clusters", "normals", "vfh")  # one per tool, same order
-CLUSTER_TOLERANCE = 0.02  # the anchor's Euclidean clustering distance (issue 3)
+CLUSTER_TOLERANCE = 0.02  # the reference chain's Euclidean clustering distance
 NORMAL_K = 20  # services.perception.normals.DEFAULT_K, PCL's usual choice too
 
 # What the tools print (PCL 1.13): the compute time and, for the plane, its coefficients.
@@ -357,8 +359,10 @@ def profile_ours(payloads: dict, repeats: int, codec) -> dict:
 
 # --------------------------------------------------------------------------- through the service
 
-ISSUE_SERVICE_MS = 68.0  # through the service, cold frames, before the fast paths (issue 17's figure)
-ISSUE_PCL_MS = 1500.0    # PCL's tools on the same work, as the issue quotes them
+#: The reference figures the 20 ms aim was set against: cold frames through the service, and PCL's
+#: tools on the same work (measured on another machine, so printed beside, never compared).
+REFERENCE_SERVICE_MS = 68.0
+REFERENCE_PCL_MS = 1500.0
 
 
 def _cpu_seconds(pid: int) -> float | None:
@@ -670,7 +674,7 @@ def report_service(args, pcl_wall_ms: float | None) -> dict:
               f"{figures['baseline']['cpu_ms'] / figures['ours']['cpu_ms']:.2f}x on the service's CPU time; "
               f"objects per frame {'the same' if same else 'differ'}")
         figures["ratio"] = ratio
-    beside = f"the issue's figure before: {ISSUE_SERVICE_MS:.0f} ms; PCL's tools: {ISSUE_PCL_MS / 1e3:.1f} s (issue)"
+    beside = f"reference figures: {REFERENCE_SERVICE_MS:.0f} ms; PCL's tools {REFERENCE_PCL_MS / 1e3:.1f} s"
     if pcl_wall_ms is not None and np.isfinite(pcl_wall_ms):
         beside += f", {pcl_wall_ms / 1e3:.2f} s wall in this run"
     print(f"  beside: {beside}; aim <= 20 ms median: {'met' if ours <= 20 else 'not met'} ({ours:.1f} ms)")

@@ -116,7 +116,7 @@ class ScenarioDriver:
         A repeat is harmless only if it is one: re-stamped joint chunks (``t`` shifted to the new
         time) are *new* chunks to the actions service, and one that restarted in between got the
         first and the second publication together from the delivery cache and took them as one
-        stream twice as long, with another action feature (issue 8).
+        stream twice as long, with another action feature.
         """
         if self._payloads is None or self._payloads[0] != index:
             sit = self.scenario[index]
@@ -255,7 +255,7 @@ def interpret(session: zenoh.Session, keys: Keys, text: str, timeout: float = 10
 def evaluate(session: zenoh.Session, keys: Keys, scenario, report: DriveReport, mappings: dict) -> dict:
     """Word -> percept -> true concept, correct/false mappings and accuracy (learned and tested on
     the situations played), with the experiment's own scoring (:mod:`experiments.paper`)."""
-    from experiments.paper import TestScore, majority_concepts, score_mappings
+    from experiments.paper import HeldOutScore, majority_concepts, score_mappings
 
     played = [scenario[int(sid.rsplit("-", 1)[1])] for sid in report.situations]
     truth = {s.situation: s.truth for s in played}
@@ -266,7 +266,7 @@ def evaluate(session: zenoh.Session, keys: Keys, scenario, report: DriveReport, 
         for unit, concept in zip(s.units, s.concepts):
             lexicon.setdefault(unit, concept)
     correct, false = score_mappings(mappings, majority, lexicon)
-    score = TestScore()
+    score = HeldOutScore()
     for s in played:
         score.add(s.units, s.concepts, interpret(session, keys, s.text)["grounded"], majority)
     curve = []

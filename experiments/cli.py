@@ -16,8 +16,9 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-baseline", action="store_true", help="skip the Bayesian baseline")
     parser.add_argument("--automatic-split", action="store_true",
                         help="split actions from the joint channels alone, ignoring the teleoperator's marks")
-    parser.add_argument("--features-cache", metavar="FILE.npz", default=None,
-                        help="reuse the rendered+perceived features stored here (written on first use)")
+    parser.add_argument("--features-cache", metavar="DIR", default=None,
+                        help="keep the rendered and perceived features in DIR, under a name that follows "
+                             "the code, and reuse them")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="processes rendering and perceiving the situations (one per CPU, at most 2)")
     parser.add_argument("--perfect-percepts", action="store_true",
@@ -34,15 +35,10 @@ def run(name: str, args: argparse.Namespace) -> int:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    features = None
-    cache = Path(args.features_cache) if args.features_cache else None
-    if cache and cache.exists():
-        features = paper.load_features(cache, args.seed, not args.automatic_split)
     result = paper.run_experiment(args.orderings, args.seed, baseline=not args.no_baseline,
-                                  use_marks=not args.automatic_split, progress=not args.quiet, features=features,
-                                  workers=args.workers, perfect_percepts=args.perfect_percepts)
-    if cache and features is None:
-        paper.save_features(cache, args.seed, result.features, not args.automatic_split)
+                                  use_marks=not args.automatic_split, progress=not args.quiet,
+                                  workers=args.workers, perfect_percepts=args.perfect_percepts,
+                                  features_cache=args.features_cache)
     summary = paper.summarize(result)
     summary["actions_split"] = "automatic" if args.automatic_split else "marks"
     (out / "summary.json").write_text(json.dumps(summary, indent=1))

@@ -213,7 +213,7 @@ def modality_of(concept: str) -> str:
 
 
 @dataclass
-class TestScore:
+class HeldOutScore:
     """Test accuracy tallies of one split of one ordering."""
 
     right: Counter = field(default_factory=Counter)  # modality -> right words
@@ -262,7 +262,7 @@ class SplitResult:
 
     correct_mappings: int
     false_mappings: int
-    test: TestScore
+    test: HeldOutScore
     train_occurrences: Counter
 
 
@@ -280,8 +280,8 @@ class OrderingResult:
 
 
 def _test_proposed(learner: CrossSituationalLearner, situations: Sequence[Situation], majority,
-                   observed: dict[str, Sequence[str]] | None = None) -> TestScore:
-    score = TestScore()
+                   observed: dict[str, Sequence[str]] | None = None) -> HeldOutScore:
+    score = HeldOutScore()
     for sit in situations:
         score.add(sit.units, sit.concepts, learner.interpret(text=sit.text)["grounded"], majority,
                   None if observed is None else observed.get(sit.situation, []))
@@ -422,15 +422,6 @@ def cluster_quality(percepts: dict[str, Sequence[str]], truth: dict[str, dict[st
 
 
 # --------------------------------------------------------------------------- baseline
-def _baseline_class():
-    """The Bayesian baseline's class, or None while it does not exist."""
-    try:
-        from services.grounding.bayes import BayesianGrounder
-    except ImportError:
-        return None
-    return BayesianGrounder
-
-
 def _baseline_features(feat: SituationFeatures) -> dict[str, np.ndarray]:
     out = {"action": feat.action}
     if feat.objects:
@@ -440,11 +431,10 @@ def _baseline_features(feat: SituationFeatures) -> dict[str, np.ndarray]:
 
 
 def run_baseline(scenario: Scenario, features: Sequence[SituationFeatures], order: Sequence[int],
-                 lexicon: dict[str, str], seed: int = 0, n_iter: int = 100) -> dict[str, SplitResult] | None:
-    """Fit the Bayesian baseline on each split's learned situations and test it; None when it is absent."""
-    cls = _baseline_class()
-    if cls is None:
-        return None
+                 lexicon: dict[str, str], seed: int = 0, n_iter: int = 100) -> dict[str, SplitResult]:
+    """Fit the Bayesian baseline on each split's learned situations and test it."""
+    from services.grounding.bayes import BayesianGrounder
+
     n = len(order)
     n_train = int(round(TRAIN_SHARE * n))
     results = {}
@@ -452,11 +442,11 @@ def run_baseline(scenario: Scenario, features: Sequence[SituationFeatures], orde
         learned = [scenario[i] for i in learned_idx]
         batch = [{"situation": s.situation, "tokens": list(s.units), "features": _baseline_features(features[i])}
                  for s, i in zip(learned, learned_idx)]
-        model = cls(n_iter=n_iter, seed=seed).fit(batch)
+        model = BayesianGrounder(n_iter=n_iter, seed=seed).fit(batch)
         assigned = {s.situation: p for s, p in zip(learned, model.situation_percepts())}
         majority = majority_concepts(assigned, {s.situation: s.truth for s in learned})
         c, f = score_mappings(model.mappings(), majority, lexicon)
-        score = TestScore()
+        score = HeldOutScore()
         for i in tested_idx:
             s = scenario[i]
             feats = _baseline_features(features[i])
@@ -489,8 +479,9 @@ def orderings(n_orderings: int, seed: int, n: int = 125) -> list[list[int]]:
 def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = True, use_marks: bool = True,
                    modes: Sequence[str] = ("refined", "paper"), progress: bool = True,
                    features: Sequence[SituationFeatures] | None = None, workers: int = 1,
-                   perfect_percepts: bool = False) -> ExperimentResult:
-    """The paper's protocol (module doc). ``features`` may be passed to skip rendering/perception.
+                   perfect_percepts: bool = False, features_cache=None) -> ExperimentResult:
+    """The paper's protocol (module doc). ``features`` may be passed to skip rendering/perception;
+    else they are extracted, through :func:`cached_features` when ``features_cache`` names a directory.
 
     ``perfect_percepts`` adds the ablation :func:`run_perfect_percepts` as learner
     ``"ablation-perfect-percepts"``.
@@ -499,15 +490,18 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
 
     scenario = Scenario(seed)
     lexicon = scenario.lexicon()
-    has_baseline = baseline and _baseline_class() is not None
     n = len(scenario)
-    total = (0 if features is not None else n) + n_orderings * n + (n_orderings * 2 if has_baseline else 0)
+    total = (0 if features is not None else n) + n_orderings * n + (n_orderings * 2 if baseline else 0)
     seconds = {}
     with tqdm(total=total, desc="experiment", unit="step", disable=not progress, dynamic_ncols=True) as bar:
         t = time.perf_counter()
         if features is None:
             bar.set_postfix_str("render + perceive")
-            features = extract_features(scenario, use_marks=use_marks, progress=bar.update, workers=workers)
+            if features_cache is None:
+                features = extract_features(scenario, use_marks=use_marks, progress=bar.update, workers=workers)
+            else:
+                features = cached_features(scenario, features_cache, use_marks=use_marks, workers=workers,
+                                           progress=bar.update)
         seconds["features"] = time.perf_counter() - t
         t = time.perf_counter()
         results = []
@@ -520,15 +514,14 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
         seconds["proposed"] = time.perf_counter() - t
         t = time.perf_counter()
         base = None
-        if has_baseline:
+        if baseline:
             base = []
             for k, order in enumerate(orderings(n_orderings, seed, n)):
                 bar.set_postfix_str(f"baseline, ordering {k + 1}/{n_orderings}")
                 base.append(run_baseline(scenario, features, order, lexicon, seed=seed + k))
                 bar.update(2)
         seconds["baseline"] = time.perf_counter() - t
-    reason = ("" if has_baseline else "disabled (--no-baseline)" if not baseline
-              else "services.grounding.bayes.BayesianGrounder is not available")
+    reason = "" if baseline else "disabled (--no-baseline)"
     return ExperimentResult(seed, results, base, lexicon, list(features), _occurrences(list(scenario)), seconds, reason)
 
 
@@ -601,40 +594,44 @@ def summarize(result: ExperimentResult) -> dict:
 
 # --------------------------------------------------------------------------- feature cache
 def save_features(path, seed: int, features: Sequence[SituationFeatures], use_marks: bool = True) -> None:
-    """Store extracted features (``.npz``) so that a rerun can skip rendering and perception.
-
-    The file records the scenario seed and the action split, not the code: after a change to the
-    perception or actions core, delete it.
-    """
+    """Store extracted features (``.npz``) with the scenario seed, the action split and the
+    :func:`features_code_digest` of the code that made them, so that a rerun can skip rendering and
+    perception."""
     owner = [i for i, f in enumerate(features) for _ in f.objects]
     shapes = [o[0] for f in features for o in f.objects]
-    colors = [o[1] for f in features for o in f.objects]
-    extents = [o[2] for f in features for o in f.objects if len(o) > 2]
     np.savez_compressed(
-        path, seed=seed, use_marks=bool(use_marks), situation=np.array([f.situation for f in features]),
-        owner=np.array(owner, dtype=np.int64),
+        path, seed=seed, use_marks=bool(use_marks), code=features_code_digest(),
+        situation=np.array([f.situation for f in features]), owner=np.array(owner, dtype=np.int64),
         shape=np.stack(shapes) if shapes else np.zeros((0, 308), np.float32),
-        color=np.stack(colors) if colors else np.zeros((0, 1), np.float32),
-        extent=np.stack(extents) if extents and len(extents) == len(shapes) else np.zeros((0, 3), np.float32),
+        color=np.stack([o[1] for f in features for o in f.objects]) if shapes else np.zeros((0, 1), np.float32),
+        extent=np.stack([o[2] for f in features for o in f.objects]) if shapes else np.zeros((0, 3), np.float32),
         action=np.stack([f.action for f in features]), n_subactions=np.array([f.n_subactions for f in features]),
         render_seconds=np.array([f.render_seconds for f in features]),
         perceive_seconds=np.array([f.perceive_seconds for f in features]))
 
 
 def load_features(path, seed: int, use_marks: bool = True) -> list[SituationFeatures]:
-    """Features saved by :func:`save_features` for the same seed and action split (ValueError otherwise)."""
+    """Features saved by :func:`save_features` for the same seed, action split and code.
+
+    Raises
+    ------
+    ValueError
+        The file holds another seed's or split's features, or was made by other code (or by a
+        version of :func:`save_features` that did not record it).
+    """
     with np.load(path) as z:
         if int(z["seed"]) != seed:
             raise ValueError(f"{path}: features of scenario seed {int(z['seed'])}, not {seed}")
-        if "use_marks" in z and bool(z["use_marks"]) != use_marks:
+        if bool(z["use_marks"]) != use_marks:
             raise ValueError(f"{path}: actions split {'by marks' if z['use_marks'] else 'automatically'}; "
                              f"asked for the other split")
+        code = str(z["code"]) if "code" in z.files else "unrecorded"
+        if code != features_code_digest():
+            raise ValueError(f"{path}: features of code {code}, not of this code ({features_code_digest()})")
         objects: list[list] = [[] for _ in z["situation"]]
-        shape, color, owner = z["shape"], z["color"], z["owner"]
-        # Features saved before perception published the table-frame size have no extent.
-        extent = z["extent"] if "extent" in z.files and len(z["extent"]) == len(owner) else None
-        for k, i in enumerate(owner):
-            objects[int(i)].append((shape[k], color[k]) if extent is None else (shape[k], color[k], extent[k]))
+        shape, color, extent = z["shape"], z["color"], z["extent"]
+        for k, i in enumerate(z["owner"]):
+            objects[int(i)].append((shape[k], color[k], extent[k]))
         return [SituationFeatures(str(s), objects[i], z["action"][i], int(z["n_subactions"][i]),
                                   float(z["render_seconds"][i]), float(z["perceive_seconds"][i]))
                 for i, s in enumerate(z["situation"])]
@@ -660,18 +657,26 @@ def features_code_digest() -> str:
     return h.hexdigest()[:16]
 
 
-def cached_features(scenario: Scenario, cache_dir, *, use_marks: bool = True, workers: int = 1,
-                    progress: Callable[[int], None] | None = None) -> list[SituationFeatures]:
-    """:func:`extract_features`, stored in ``cache_dir`` under a name that changes with the code."""
+def features_path(cache_dir, seed: int, use_marks: bool = True):
+    """Where :func:`cached_features` keeps the features of ``seed`` and this code in ``cache_dir``."""
     from pathlib import Path
 
-    path = Path(cache_dir) / (f"features-seed{scenario.seed}-{'marks' if use_marks else 'auto'}-"
-                              f"{features_code_digest()}.npz")
+    return Path(cache_dir) / f"features-seed{seed}-{'marks' if use_marks else 'auto'}-{features_code_digest()}.npz"
+
+
+def cached_features(scenario: Scenario, cache_dir, *, use_marks: bool = True, workers: int = 1,
+                    progress: Callable[[int], None] | None = None) -> list[SituationFeatures]:
+    """:func:`extract_features`, kept in ``cache_dir`` under a name that changes with the code.
+
+    The one feature cache: the tests' (in pytest's cache) and ``groundling experiment
+    --features-cache DIR``.
+    """
+    path = features_path(cache_dir, scenario.seed, use_marks)
     if path.exists():
         try:
             return load_features(path, scenario.seed, use_marks)
         except (ValueError, KeyError, OSError):
-            pass
+            pass  # unreadable, or written by an older save_features: made again below
     features = extract_features(scenario, use_marks=use_marks, progress=progress, workers=workers)
     path.parent.mkdir(parents=True, exist_ok=True)
     save_features(path, scenario.seed, features, use_marks)

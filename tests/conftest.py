@@ -12,10 +12,12 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 
 from common.keys import Keys
+from common.messages import ObjectFeature
 from common.zenoh_config import build_config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -136,3 +138,68 @@ def scenario_features(request):
     pytest.importorskip("services.perception.pipeline")
     scenario = scenario_mod.Scenario(0)
     return scenario, paper.cached_features(scenario, request.config.cache.mkdir("simulated-features"), workers=2)
+
+
+# -- helpers shared by several test modules ------------------------------------------------------
+
+def separated_situations(n: int, seed: int = 0) -> list[tuple]:
+    """Situations of three shapes x three colours x three actions (well separated): tuples of
+    situation name, ObjectFeature, action vector (30,) and the true (shape, colour, action) classes."""
+    rng = np.random.default_rng(seed)
+    shape_base = [rng.dirichlet(np.full(308, 0.3)) for _ in range(3)]
+    color_base = [rng.dirichlet(np.full(28, 0.3)) for _ in range(3)]
+    act_base = rng.normal(0, 1, (3, 30))
+    combos = [(s, c, a) for s in range(3) for c in range(3) for a in range(3)]
+    out = []
+    for i in range(n):
+        s, c, a = combos[(i * 10) % 27]  # all 27 once, each class 6-8 times in the first 20
+        obj = ObjectFeature(index=0, centroid=[0.0, 0.0, 1.0], extent=[0.1, 0.1, 0.1], n_points=500,
+                            shape=rng.dirichlet(shape_base[s] * 3000 + 1e-3).astype(np.float32),
+                            color=rng.dirichlet(color_base[c] * 2000 + 1e-3).astype(np.float32))
+        out.append((f"sit-{seed}-{i:03d}", obj, (act_base[a] + rng.normal(0, 0.02, 30)).astype(np.float32), (s, c, a)))
+    return out
+
+
+def noise_as_singletons(labels: np.ndarray) -> np.ndarray:
+    """ARI input where every noise point is its own cluster (noise never counts as agreement)."""
+    out = labels.copy()
+    noise = out < 0
+    out[noise] = out.max(initial=0) + 1 + np.arange(noise.sum())
+    return out
+
+
+def assert_ids_stable_once_settled(history: list, truth: np.ndarray, modality: str) -> None:
+    """``history``: one modality's percept IDs after each situation (the store grows)."""
+    named: dict[int, list[set]] = {}
+    for ids in history:
+        t = truth[: len(ids)]
+        for pid in np.unique(ids[ids >= 0]):
+            values, counts = np.unique(t[ids == pid], return_counts=True)
+            named.setdefault(int(pid), []).append(set(values[counts == counts.max()]))
+    for pid, seq in named.items():
+        for k in range(10, len(seq) + 1):
+            common = set.intersection(*seq[k - 10:k])
+            if len(common) == 1:
+                (percept,) = common
+                bad = [i for i, later in enumerate(seq[k:], start=k) if percept not in later]
+                assert not bad, (modality, pid, percept, [(i, sorted(seq[i])) for i in bad[:5]])
+                break
+
+
+def learned_lexicon(mappings: dict) -> dict:
+    """What must agree between runs: which words share a percept, of which modality, and the
+    auxiliary words. Percept IDs are names clustering gives; a restarted clustering may name a
+    cluster differently, so a word is compared by its percept's modality and the words grounded in
+    the same percept, not by the ID itself."""
+    words = {w: e["percept"] for w, e in mappings["words"].items()}
+    groups: dict[str, list[str]] = {}
+    for w, p in words.items():
+        groups.setdefault(p, []).append(w)
+    return {"words": {w: (p.partition(":")[0], sorted(groups[p])) for w, p in words.items()},
+            "auxiliary": sorted(mappings["auxiliary"]), "situations": mappings["situations"]}
+
+
+def lexicon_diff(a: dict, b: dict) -> dict:
+    """The words whose grounding differs between two runs (for the assertion message)."""
+    wa, wb = learned_lexicon(a)["words"], learned_lexicon(b)["words"]
+    return {w: (wa.get(w), wb.get(w)) for w in sorted(set(wa) | set(wb)) if wa.get(w) != wb.get(w)}

@@ -139,7 +139,7 @@ def test_an_empty_end_chunk_closes_the_stream():
     assert alone.t.size == 0 and alone.notes == ["only an empty end chunk arrived"]
 
 
-# --- a situation's stream received more than once (issue 8) -------------------------------------------
+# --- a situation's stream received more than once ------------------------------------------------------
 
 def _shifted(tr, dt: float):
     """The same recorded trajectory published again at a later time: every stamp moved by ``dt``."""

@@ -13,7 +13,7 @@ from common.keys import Keys
 from common.messages import ActionFeatures, JointSamples, decode, encode
 from services.actions.pipeline import ActionPipeline
 from services.simulator.trajectories import ACTIONS, Trajectory, simulate_action, split_into_chunks
-from tests.conftest import wait_for
+from conftest import wait_for
 
 K = Keys()
 
@@ -112,7 +112,7 @@ def test_command_line_options(tmp_path):
     import subprocess
     import sys
 
-    from tests.conftest import REPO
+    from conftest import REPO
 
     def run(*args):
         return subprocess.run([sys.executable, "-m", "services.actions", *args], cwd=REPO, capture_output=True,

@@ -20,6 +20,7 @@ import open3d as o3d
 import pytest
 from sklearn.metrics import adjusted_rand_score
 
+from conftest import assert_ids_stable_once_settled, noise_as_singletons
 from services.clustering.engine import MODALITIES, ClusteringEngine
 
 models = pytest.importorskip("services.simulator.models")
@@ -116,14 +117,6 @@ def online_run(paper_situations):
     return run_online(paper_situations)
 
 
-def noise_as_singletons(labels: np.ndarray) -> np.ndarray:
-    """ARI input where every noise point is its own cluster (noise never counts as agreement)."""
-    out = labels.copy()
-    noise = out < 0
-    out[noise] = out.max(initial=0) + 1 + np.arange(noise.sum())
-    return out
-
-
 # Shape: the VFH of a box, a book or a toy car changes with the side it shows; with 25 random
 # poses per shape the views of one shape form several DBSCAN clusters as far apart as those of
 # other shapes. Measured here, the best DBSCAN over an (eps, min_samples) grid reaches ARI 0.64 on
@@ -145,10 +138,10 @@ def test_ari_per_modality_with_defaults(online_run, paper_situations, modality):
     assert ari >= 0.95
 
 
-# Colour: with perception's 8 hue bins of 45 degrees, yellow (52) and brown (26) objects shared a
-# cluster for a stretch of the run; with 12 bins of 30 degrees they no longer do (docs/clustering.md).
-# Action: without the eps hysteresis (off by default), the ID that named "lift up" passed to "move"
-# for four runs (situations 28-31) until the overlap was weighted by tenure (identities.py).
+# Colour: with 8 hue bins of 45 degrees, yellow (52) and brown (26) objects share a
+# cluster for a stretch of the run; with perception's 12 bins of 30 degrees they do not (docs/clustering.md).
+# Action: without the eps hysteresis (off by default) and with the overlap not weighted by tenure
+# (identities.py), the ID that names "lift up" passes to "move" for four runs (situations 28-31).
 
 
 @pytest.mark.parametrize("modality", [pytest.param("shape", marks=SHAPE_GAP), "color", "action"])
@@ -167,24 +160,6 @@ def test_ids_stable_once_settled(online_run, paper_situations, modality):
     j = MODALITIES.index(modality)
     truth = np.array([s["truth"][j] for s in paper_situations])
     assert_ids_stable_once_settled([labels[modality] for _, labels in history], truth, modality)
-
-
-def assert_ids_stable_once_settled(history: list, truth: np.ndarray, modality: str) -> None:
-    """``history``: one modality's percept IDs after each situation (the store grows)."""
-    named: dict[int, list[set]] = {}
-    for ids in history:
-        t = truth[: len(ids)]
-        for pid in np.unique(ids[ids >= 0]):
-            values, counts = np.unique(t[ids == pid], return_counts=True)
-            named.setdefault(int(pid), []).append(set(values[counts == counts.max()]))
-    for pid, seq in named.items():
-        for k in range(10, len(seq) + 1):
-            common = set.intersection(*seq[k - 10:k])
-            if len(common) == 1:
-                (percept,) = common
-                bad = [i for i, later in enumerate(seq[k:], start=k) if percept not in later]
-                assert not bad, (modality, pid, percept, [(i, sorted(seq[i])) for i in bad[:5]])
-                break
 
 
 def test_relabeled_lists_every_changed_earlier_situation(online_run):

@@ -88,7 +88,7 @@ def test_a_shared_motion_weighs_by_its_amplitude_variation_not_as_a_quantity():
     z = Embedding("vector", variance=0.99, groups=(0, 0, 1, 1)).fit(x).transform(x)
     gap = np.linalg.norm(z[moves].mean(axis=0) - z[~moves].mean(axis=0))
     # The range of the amplitude alone: the largest distance between two actions without the base.
-    # Scaled by a pooled spread per quantity it was 5.1 against a gap of 2.8; over the RMS, 0.76 and 2.0.
+    # Scaled by a pooled spread per quantity it would be 5.1 against a gap of 2.8; over the RMS, 0.76 and 2.0.
     amplitude = pdist(z[~moves]).max()
     assert gap > 2 * amplitude
 

@@ -10,7 +10,7 @@ from common.keys import Keys
 from common.messages import ActionFeatures, ObjectFeatures, encode
 from conftest import wait_for
 from services.clustering.join import JoinBuffer
-from test_clustering_service import features
+from conftest import separated_situations
 
 K = Keys()
 
@@ -44,7 +44,7 @@ def test_the_half_that_missed_its_situation_is_known_as_late():
 def test_service_logs_a_late_half_and_bounds_waiting_bytes(start_service, zsession, tmp_path):
     svc = start_service("clustering", "--state-dir", str(tmp_path / "state"), "--wait", "0.5",
                         "--max-pending-mb", "0.0025")
-    sid, obj, vec, _ = features(1)[0]
+    sid, obj, vec, _ = separated_situations(1)[0]
     zsession.put(K.action_features, encode(ActionFeatures(sid, vec, 3)))
     assert wait_for(lambda: "clustering what arrived" in svc.log(), 15), svc.log()
     zsession.put(K.object_features, encode(ObjectFeatures(sid, [0.0, 0.0, 1.0, -1.0], [obj])))
@@ -65,7 +65,7 @@ def test_a_half_whose_wait_ran_out_while_the_worker_was_busy_still_meets_its_par
 
     from services.clustering.node import ClusteringNode
 
-    (a, a_obj, a_vec, _), (b, b_obj, b_vec, _) = features(2)
+    (a, a_obj, a_vec, _), (b, b_obj, b_vec, _) = separated_situations(2)
     node = ClusteringNode(zsession, K, logging.getLogger("test"), wait=0.3)
     busy_done = threading.Event()
     clustered = []

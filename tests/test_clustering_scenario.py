@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import adjusted_rand_score
 
+from conftest import assert_ids_stable_once_settled, noise_as_singletons
 from services.clustering.engine import MODALITIES, ClusteringEngine
 
 def cluster_online(scenario, features):
@@ -44,7 +45,6 @@ def clustered(scenario_features):
 
 
 def ari_of(engine, first_object, truth, modality):
-    from test_clustering_accuracy import noise_as_singletons
 
     return adjusted_rand_score(truth[:, MODALITIES.index(modality)],
                                noise_as_singletons(per_situation(engine, first_object, modality)))
@@ -71,7 +71,6 @@ def test_clusters_match_the_true_percepts(clustered, modality):
 def test_ids_stay_with_their_percept_once_settled(clustered, modality):
     """No ID names another true percept once it has named one for 10 situations (the rule of
     ``test_clustering_accuracy.test_ids_stable_once_settled``, here on the simulator's output)."""
-    from test_clustering_accuracy import assert_ids_stable_once_settled
 
     _, _, truth, _, history = clustered
     assert_ids_stable_once_settled(history[modality], truth[:, MODALITIES.index(modality)], modality)

@@ -9,26 +9,12 @@ import numpy as np
 from common.keys import Keys
 from common.messages import ActionFeatures, ObjectFeature, ObjectFeatures, PerceptClusters, decode, encode
 from common.wire import packb
-from tests.conftest import wait_for
+from conftest import separated_situations, wait_for
 
 K = Keys()
 
 
-def features(n, seed=0):
-    """Situations of three shapes x three colours x three actions (well separated)."""
-    rng = np.random.default_rng(seed)
-    shape_base = [rng.dirichlet(np.full(308, 0.3)) for _ in range(3)]
-    color_base = [rng.dirichlet(np.full(28, 0.3)) for _ in range(3)]
-    act_base = rng.normal(0, 1, (3, 30))
-    combos = [(s, c, a) for s in range(3) for c in range(3) for a in range(3)]
-    out = []
-    for i in range(n):
-        s, c, a = combos[(i * 10) % 27]  # all 27 once, each class 6-8 times in the first 20
-        obj = ObjectFeature(index=0, centroid=[0.0, 0.0, 1.0], extent=[0.1, 0.1, 0.1], n_points=500,
-                            shape=rng.dirichlet(shape_base[s] * 3000 + 1e-3).astype(np.float32),
-                            color=rng.dirichlet(color_base[c] * 2000 + 1e-3).astype(np.float32))
-        out.append((f"sit-{seed}-{i:03d}", obj, (act_base[a] + rng.normal(0, 0.02, 30)).astype(np.float32), (s, c, a)))
-    return out
+
 
 
 def listen(session):
@@ -48,7 +34,7 @@ def test_service_clusters_joins_and_restarts(start_service, zsession, tmp_path):
     state = tmp_path / "state"
     svc = start_service("clustering", "--state-dir", str(state), "--wait", "2.0")
     sub, got = listen(zsession)
-    sits = features(27)
+    sits = separated_situations(27)
     for i, (sid, obj, vec, _) in enumerate(sits[:20]):
         publish(zsession, sid, obj, vec, action_first=i % 2 == 0)
         # Repeats change nothing.
@@ -117,7 +103,7 @@ def test_restart_publishes_the_situation_a_kill_caught_in_flight(start_service, 
     from services.clustering.engine import ClusteringEngine
     from services.clustering.state import ClusteringState
 
-    sits = features(12, seed=3)
+    sits = separated_situations(12, seed=3)
     # The state directory as the killed service left it: 11 situations saved, the 12th only logged.
     engine, state = ClusteringEngine(), ClusteringState(tmp_path / "state")
     for i, (sid, obj, vec, _) in enumerate(sits):
@@ -134,7 +120,7 @@ def test_restart_publishes_the_situation_a_kill_caught_in_flight(start_service, 
     assert (m.situation, m.revision, m.percepts, m.relabeled) == (
         expected.situation, expected.revision, expected.percepts, expected.relabeled)
     # Its repeat is a repeat; the next situation continues at the next revision.
-    sid, obj, vec, _ = features(13, seed=3)[-1]
+    sid, obj, vec, _ = separated_situations(13, seed=3)[-1]
     publish(zsession, sits[-1][0], sits[-1][1], sits[-1][2], action_first=True)
     publish(zsession, sid, obj, vec, action_first=True)
     assert wait_for(lambda: len(got) >= 2, 30), svc.log()

@@ -68,7 +68,7 @@ def test_one_stray_situation_changes_no_mapping(scenario_features, robust, stray
 @pytest.mark.parametrize("stray", ["extent 1e30", "vector 3e38"])
 def test_without_the_outlier_rule_a_stray_unteaches(scenario_features, stray):
     """The cases above are real ones: fitted with the stray, the embedding moves for everyone.
-    (The sin action no longer does, rule or not: the action's scale is a root mean square.)"""
+    (The sin action does not, rule or not: the action's scale is a root mean square.)"""
     relabeled, changed = with_stray(learned(*scenario_features, outlier_factor=0.0),
                                     *strays(scenario_features[1])[stray])
     assert relabeled > 5 and changed

@@ -21,11 +21,10 @@ import zenoh
 
 from common.delivery import declare_publisher
 from common.messages import ActionFeatures, ObjectFeature, ObjectFeatures, Utterance, encode
-from conftest import free_port
+from conftest import free_port, learned_lexicon, lexicon_diff
 from deploy.demo import query_mappings
 from deploy.launcher import Stack
 from services.simulator.vocabulary import ACTIONS, COLORS, SHAPES, scenario
-from test_deploy_pipeline import _diff, _learned
 
 N = 300
 #: Seconds without progress before the driver publishes a situation again.
@@ -124,4 +123,4 @@ def test_sigkill_every_10_to_20_s_during_300_situations_keeps_the_clean_runs_map
     assert len(killed) >= 2, f"the run was too short for the faults: {killed}"
     assert all(restarts[name] >= 1 for _, name in killed), (killed, restarts)
     assert mappings["situations"] == N
-    assert _learned(mappings) == _learned(clean), (killed, _diff(mappings, clean))
+    assert learned_lexicon(mappings) == learned_lexicon(clean), (killed, lexicon_diff(mappings, clean))

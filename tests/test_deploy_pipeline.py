@@ -26,7 +26,7 @@ import threading
 import pytest
 import zenoh
 
-from conftest import free_port, wait_for
+from conftest import free_port, learned_lexicon, lexicon_diff, wait_for
 from deploy.demo import ScenarioDriver, query_mappings
 from deploy.launcher import Stack
 from deploy.security import make_test_etc
@@ -41,25 +41,6 @@ pytestmark = [
     pytest.mark.skipif(bool(missing), reason=f"services not available yet: {missing}"),
     pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is needed to make test certificates"),
 ]
-
-
-def _learned(mappings: dict) -> dict:
-    """What must agree between runs: which words share a percept, of which modality, and the
-    auxiliary words. Percept IDs are names clustering gives; a restarted clustering may name a
-    cluster differently, so a word is compared by its percept's modality and the words grounded in
-    the same percept, not by the ID itself."""
-    words = {w: e["percept"] for w, e in mappings["words"].items()}
-    groups: dict[str, list[str]] = {}
-    for w, p in words.items():
-        groups.setdefault(p, []).append(w)
-    return {"words": {w: (p.partition(":")[0], sorted(groups[p])) for w, p in words.items()},
-            "auxiliary": sorted(mappings["auxiliary"]), "situations": mappings["situations"]}
-
-
-def _diff(a: dict, b: dict) -> dict:
-    """The words whose grounding differs between two runs (for the assertion message)."""
-    wa, wb = _learned(a)["words"], _learned(b)["words"]
-    return {w: (wa.get(w), wb.get(w)) for w in sorted(set(wa) | set(wb)) if wa.get(w) != wb.get(w)}
 
 
 def _drive(publish_cfg: zenoh.Config, query_cfg: zenoh.Config, keys, on_situation=None):
@@ -116,7 +97,7 @@ def test_two_hosts_over_tls_learn_the_same_mappings_as_one_host(reference, etc, 
                                   hosts.robot.keys)
     assert report.failed == []
     assert mappings["situations"] == N
-    assert _learned(mappings) == _learned(reference), _diff(mappings, reference)
+    assert learned_lexicon(mappings) == learned_lexicon(reference), lexicon_diff(mappings, reference)
 
 
 def test_a_situation_published_again_is_the_same_data(router):
@@ -124,7 +105,7 @@ def test_a_situation_published_again_is_the_same_data(router):
 
     Re-stamped joint chunks were new chunks to the actions service: one restarted in between got
     both publications from the delivery cache and made one stream of them, with another action
-    feature (the fault test's "drag" difference, issue 8).
+    feature (the fault test's "drag" difference).
     """
     from common.keys import Keys
     from common.zenoh_config import build_config
@@ -194,7 +175,7 @@ def test_kill_9_of_each_service_and_a_robot_router_restart_lose_no_situation(ref
     assert all(n >= 1 for n in restarts.values()), restarts
     assert report.failed == []
     assert mappings["situations"] == N  # every situation grounded, none twice
-    assert _learned(mappings) == _learned(reference), _diff(mappings, reference)
+    assert learned_lexicon(mappings) == learned_lexicon(reference), lexicon_diff(mappings, reference)
 
 
 @pytest.fixture(scope="module")
@@ -213,4 +194,4 @@ def test_kill_9_of_clustering_loses_no_situation(clustering_killed):
 
 def test_kill_9_of_clustering_keeps_the_same_mappings(clustering_killed, reference):
     _killed, _restarts, _report, mappings = clustering_killed
-    assert _learned(mappings) == _learned(reference), _diff(mappings, reference)
+    assert learned_lexicon(mappings) == learned_lexicon(reference), lexicon_diff(mappings, reference)

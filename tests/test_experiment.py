@@ -39,9 +39,9 @@ def test_score_mappings_counts_right_wrong_and_auxiliary_words():
     assert paper.score_mappings({"words": {}, "auxiliary": []}, majority, LEXICON) == (0, 0)
 
 
-def test_test_score_per_modality_and_sentence():
+def test_held_out_score_per_modality_and_sentence():
     majority = {"color:0": "color:red", "shape:0": "shape:cup", "action:0": "action:grab"}
-    score = paper.TestScore()
+    score = paper.HeldOutScore()
     good = [{"token": "grab", "percept": "action:0", "auxiliary": False},
             {"token": "the", "percept": None, "auxiliary": True},
             {"token": "red", "percept": "color:0", "auxiliary": False},
@@ -56,7 +56,7 @@ def test_test_score_per_modality_and_sentence():
     assert acc == {"shape": 1.0, "color": 0.5, "action": 1.0, "auxiliary": 0.5, "sentence": 0.5}
     assert score.word_right == Counter({"grab": 2, "cup": 2, "red": 1, "the": 1})
     # Grounded in a percept of the right concept that this situation did not show: wrong.
-    strict = paper.TestScore()
+    strict = paper.HeldOutScore()
     strict.add(units, concepts, good, majority, observed=["action:0", "color:0", "shape:7"])
     assert strict.accuracy()["shape"] == 0.0 and strict.accuracy()["color"] == 1.0
 
@@ -69,13 +69,9 @@ def test_orderings_are_seeded_permutations():
 
 
 @pytest.fixture(scope="module")
-def features(request):
-    """Seed 0's 125 situations rendered, perceived and their actions extracted (the costly part).
-
-    Kept in pytest's cache under a name derived from the simulator, perception and actions source,
-    so a rerun with unchanged code skips rendering, and any code change recomputes.
-    """
-    return paper.cached_features(Scenario(0), request.config.cache.mkdir("simulated-features"), workers=2)
+def features(scenario_features):
+    """Seed 0's 125 situations rendered, perceived and their actions extracted (conftest's cache)."""
+    return scenario_features[1]
 
 
 @pytest.fixture(scope="module")
@@ -145,36 +141,68 @@ def test_summary_has_the_contracts_keys_and_curves(reduced_run):
     assert summary["clustering_errors"]["count"] == 0, summary["clustering_errors"]
     for split in ("all", "60/40"):
         s = summary["proposed"][split]
-        for key in ("correct_mappings_mean", "correct_mappings_sd", "false_mappings_mean"):
-            assert isinstance(s[key], float)
+        # The summary's figures are those of the orderings' own results.
+        runs = [o.splits["proposed"][split] for o in reduced_run.orderings]
+        correct = [r.correct_mappings for r in runs]
+        assert s["correct_mappings_per_ordering"] == correct
+        assert s["correct_mappings_mean"] == pytest.approx(np.mean(correct))
+        assert s["correct_mappings_sd"] == pytest.approx(np.std(correct, ddof=1))
+        assert s["false_mappings_mean"] == pytest.approx(np.mean([r.false_mappings for r in runs]))
+        assert s["accuracy"] == pytest.approx({k: np.mean([r.test.accuracy()[k] for r in runs]) for k in s["accuracy"]})
         assert set(s["accuracy"]) == {"shape", "color", "action", "auxiliary", "sentence"}
-        assert all(0.0 <= v <= 1.0 for v in s["accuracy"].values())
     curve = np.array(summary["curves"]["correct_mean"])
     assert curve.shape == (125,) and curve[-1] == summary["proposed"]["all"]["correct_mappings_mean"]
     assert curve[74] == summary["proposed"]["60/40"]["correct_mappings_mean"]
     assert curve[:10].mean() < curve[-10:].mean()  # it learns
 
 
-def test_cli_writes_summary_and_figures_from_cached_features(features, tmp_path, capsys):
+def test_feature_files_keep_seed_split_and_code(features, tmp_path, monkeypatch):
+    path = tmp_path / "features.npz"
+    paper.save_features(path, 0, features)
+    reloaded = paper.load_features(path, 0)
+    assert [f.situation for f in reloaded] == [f.situation for f in features]
+    for a, b in zip(reloaded, features):
+        np.testing.assert_array_equal(a.action, b.action)
+        assert len(a.objects) == len(b.objects)
+        for x, y in zip(a.objects, b.objects):
+            for u, v in zip(x, y):
+                np.testing.assert_array_equal(u, v)
+    with pytest.raises(ValueError, match="seed"):
+        paper.load_features(path, 1)
+    with pytest.raises(ValueError, match="split"):
+        paper.load_features(path, 0, use_marks=False)
+    monkeypatch.setattr(paper, "features_code_digest", lambda: "other-code")
+    with pytest.raises(ValueError, match="code"):
+        paper.load_features(path, 0)
+
+
+def test_cli_writes_summary_and_figures_from_cached_features(features, reduced_run, tmp_path, capsys):
+    import matplotlib.image
+
     from experiments import cli
 
-    cache = tmp_path / "features.npz"
-    paper.save_features(cache, 0, features)
-    reloaded = paper.load_features(cache, 0)
-    assert [f.situation for f in reloaded] == [f.situation for f in features]
-    np.testing.assert_array_equal(reloaded[5].action, features[5].action)
-    with pytest.raises(ValueError):
-        paper.load_features(cache, 1)
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    paper.save_features(paper.features_path(cache, 0), 0, features)
     out = tmp_path / "out"
     args = Namespace(out=str(out), orderings=1, seed=0, no_baseline=True, automatic_split=False,
                      features_cache=str(cache), json=True, quiet=True, workers=1,
                      perfect_percepts=False)
     assert cli.run("experiment", args) == 0
+    assert [p.name for p in cache.iterdir()] == [paper.features_path(cache, 0).name], "the cache was reused"
     printed = json.loads(capsys.readouterr().out)
     written = json.loads((out / "summary.json").read_text())
     assert printed == written
-    assert written["proposed"]["all"]["correct_mappings_mean"] >= 0
+    # Ordering 0 of one ordering is ordering 0 of the reduced run's two: the same result.
+    first = reduced_run.orderings[0].splits["proposed"]
+    for split in ("all", "60/40"):
+        assert written["proposed"][split]["correct_mappings_per_ordering"] == [first[split].correct_mappings]
     for name in ("mappings.png", "accuracy.png", "words.png"):
-        assert (out / name).stat().st_size > 10_000
+        image = matplotlib.image.imread(out / name)
+        assert image.ndim == 3 and min(image.shape[:2]) >= 300, (name, image.shape)
+        # A drawn figure: dark lines and text cover part of the white page, and several colours.
+        dark = (image[..., :3].mean(axis=2) < 0.5).mean()
+        assert 0.001 < dark < 0.5, (name, dark)
+        assert len(np.unique(image[..., :3].reshape(-1, 3).round(2), axis=0)) >= 8, name
     md = (out / "summary.md").read_text()
     assert "| proposed (refined) | all |" in md and "not run" in md

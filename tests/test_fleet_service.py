@@ -14,7 +14,7 @@ import pytest
 from common.keys import Keys
 from common.namespaces import Namespaces, qualify, route_relabels, split
 from experiments.fleet import fleet_situations, get_mappings, learned_lines, play_fleet, summarize, Tap
-from tests.conftest import REPO
+from conftest import REPO
 
 
 def test_qualified_names_split_back_and_keys_give_the_namespace():

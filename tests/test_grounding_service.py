@@ -15,7 +15,7 @@ from common.messages import Mappings, PerceptClusters, Utterance, encode
 from common.wire import packb
 from services.grounding.store import GroundingStore, read_records
 from services.simulator.vocabulary import ground_truth, perfect_percepts, scenario
-from tests.conftest import wait_for
+from conftest import wait_for
 
 K = Keys()
 

@@ -15,7 +15,7 @@ from common.keys import Keys
 from common.messages import PointCloud, decode
 from services.perception.cli import situation_names
 from services.perception.pcd import read_pcd
-from tests.conftest import wait_for
+from conftest import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 

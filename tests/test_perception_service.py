@@ -18,7 +18,7 @@ from common.wire import pack_array
 from services.perception.color import N_BINS as COLOR_BINS
 from services.perception.evaluation import ground_truth
 from services.perception.pcd import read_pcd
-from tests.conftest import wait_for
+from conftest import wait_for
 
 K = Keys()
 

@@ -11,7 +11,7 @@ import pytest
 from common.keys import Keys
 from common.messages import JointSamples, PointCloud, Utterance, decode
 from services.simulator.scenario import Scenario
-from tests.conftest import REPO, wait_for
+from conftest import REPO, wait_for
 
 
 @pytest.mark.parametrize("namespace", [None, "hsr1"])
