@@ -83,9 +83,9 @@ def robustness(n: int, seeds: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=200)
-    parser.add_argument("--n", type=int, default=300)
-    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=200, help="actions timed (median)")
+    parser.add_argument("--n", type=int, default=300, help="actions per robustness variant")
+    parser.add_argument("--seeds", type=int, default=3, help="seeds the robustness figures are averaged over")
     args = parser.parse_args()
     timing(args.repeats)
     robustness(args.n, args.seeds)

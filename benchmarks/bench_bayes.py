@@ -74,9 +74,9 @@ def run(n: int, repeats: int, **params) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[125, 250, 500])
-    parser.add_argument("--iterations", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=3, help="fits per configuration, each with another seed (median)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[125, 250, 500], help="situations per fit of the default configuration")
+    parser.add_argument("--iterations", type=int, default=100, help="Gibbs sweeps per fit")
     args = parser.parse_args()
 
     rows = [("plain", 125, dict(n_init=1, split_merge=0)), ("default", 125, {})]

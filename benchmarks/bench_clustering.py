@@ -99,14 +99,14 @@ def ari_over_time(n: int, every: int, sized: bool, seed: int) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000], help="stored percepts per modality")
     parser.add_argument("--situations", type=int, default=30, help="timed situations per size (incremental)")
     parser.add_argument("--full-situations", type=int, default=None,
                         help="timed situations per size for the full strategy (when not given: 30 up to 10k, 3 above)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic data")
     parser.add_argument("--ari", type=int, default=None, metavar="N",
                         help="instead: ARI per modality while N situations of separated percepts arrive")
-    parser.add_argument("--ari-every", type=int, default=500, metavar="K")
+    parser.add_argument("--ari-every", type=int, default=500, metavar="K", help="with --ari: the ARI every K situations")
     parser.add_argument("--sized", action="store_true", help="--ari: objects carry their size (shape = VFH + size)")
     args = parser.parse_args(argv)
     if args.ari:

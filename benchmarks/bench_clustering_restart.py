@@ -48,9 +48,9 @@ def timed_load(directory: Path) -> float:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000], help="stored percepts per modality")
     parser.add_argument("--replay", type=int, default=99, help="situations logged after the snapshot")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic data")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     print(f"{'stored':>8} {'ids ms':>8} {'snapshot ms':>12} {'MB':>6} {'restart s':>10} "

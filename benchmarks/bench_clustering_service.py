@@ -136,7 +136,7 @@ def report(label: str, latency: np.ndarray, lost: int, every: int) -> None:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 formatter_class=HelpFormatter)
-    p.add_argument("--situations", type=int, default=20000)
+    p.add_argument("--situations", type=int, default=20000, help="situations put at the target rate")
     p.add_argument("--rate", type=float, default=100.0, help="situations per second")
     p.add_argument("--every", type=int, default=2000, help="situations per reported block")
     p.add_argument("--baseline", default=None, metavar="REV", help="also run the services of this git revision")

@@ -52,8 +52,8 @@ def situations(n_robots: int, total: int) -> list[tuple[str, str, list[str], str
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
-    parser.add_argument("--situations", type=int, default=5000)
-    parser.add_argument("--robots", type=int, nargs="+", default=[1, 20, 1000])
+    parser.add_argument("--situations", type=int, default=5000, help="situations learned per fleet size")
+    parser.add_argument("--robots", type=int, nargs="+", default=[1, 20, 1000], help="fleet sizes (namespaces)")
     args = parser.parse_args(argv)
     print(f"{'robots':>7} {'single ms':>10} {'pooled ms':>10} {'p99':>7} {'ratio':>6} {'state MB':>9} "
           f"{'state B/situation':>18} {'own update B':>13} {'pooled update B':>16}", flush=True)

@@ -105,7 +105,7 @@ def time_naive(learner: CrossSituationalLearner, stream: Stream, reps: int
 
 def main() -> None:
     ap = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000], help="situations learned before the timed ones")
     ap.add_argument("--reps", type=int, default=50, help="timed situations per size (engine)")
     ap.add_argument("--naive-reps", type=int, default=5, help="timed situations per size (naive)")
     args = ap.parse_args()

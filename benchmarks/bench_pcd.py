@@ -36,8 +36,8 @@ def median_time(fn, repeats: int) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 5)))
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 5)), help="mOSD learn scene numbers")
+    ap.add_argument("--repeats", type=int, default=5, help="timed runs per scene and operation (median)")
     args = ap.parse_args()
     if not DATA.is_dir():
         print(f"no data: {DATA} is absent", file=sys.stderr)

@@ -110,10 +110,10 @@ def timed_get(session: zenoh.Session, selector: str) -> float:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
-    parser.add_argument("--words", type=int, default=5000)
+    parser.add_argument("--words", type=int, default=5000, help="words the learner knows")
     parser.add_argument("--queries", type=int, default=200, help="queries per kind and service")
     parser.add_argument("--baseline", default=BASELINE, help="commit of the baseline code path")
-    parser.add_argument("--port", type=int, default=17660)
+    parser.add_argument("--port", type=int, default=17660, help="the in-process router's loopback port")
     args = parser.parse_args(argv)
 
     t0 = time.perf_counter()

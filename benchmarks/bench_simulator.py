@@ -41,7 +41,7 @@ def bare_raycast(scene) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=20)
+    parser.add_argument("--frames", type=int, default=20, help="scenes rendered")
     args = parser.parse_args()
     scenario = Scenario(0)
     times = {"raycast": [], "render": [], "render+encode": []}

@@ -84,9 +84,9 @@ def time_tool(tool: str, points, normals, tmp: Path, repeats: int) -> tuple[floa
 
 def main() -> int:
     ap = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
-    ap.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 4)))
-    ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--tool-repeats", type=int, default=3)
+    ap.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 4)), help="mOSD learn scene numbers")
+    ap.add_argument("--repeats", type=int, default=7, help="timed runs per object (median)")
+    ap.add_argument("--tool-repeats", type=int, default=3, help="runs of PCL's tool per object (median)")
     ap.add_argument("--voxel", type=float, default=None, help="voxel-downsample each object first (metres)")
     args = ap.parse_args()
     if not DATA.is_dir():

@@ -362,10 +362,10 @@ def run(n_robots: int, per_robot: int, seed: int, out: Path, port: int, timeout:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m experiments.fleet", description=__doc__.splitlines()[0],
                                      formatter_class=HelpFormatter)
-    parser.add_argument("--robots", type=int, default=20)
+    parser.add_argument("--robots", type=int, default=20, help="simulated robots, one namespace each")
     parser.add_argument("--situations", type=int, default=125, help="situations per robot (at most 125)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--port", type=int, default=17650)
+    parser.add_argument("--seed", type=int, default=0, help="scenario seed of the first robot (robot k plays seed + k)")
+    parser.add_argument("--port", type=int, default=17650, help="the in-process router's loopback port")
     parser.add_argument("--timeout", type=float, default=30.0, help="seconds before a robot publishes a situation again")
     parser.add_argument("--out", type=Path, default=None, help="directory for logs, state and fleet.json (when not given: a temporary one)")
     parser.add_argument("--json", action="store_true")
