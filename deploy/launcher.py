@@ -32,6 +32,7 @@ from pathlib import Path
 import zenoh
 
 from common.keys import Keys
+from common.runtime import configure_logging, stop_on_signals, wait_for_stop
 from common.zenoh_config import DEFAULT_ENDPOINT
 from deploy.deployment import ETC, Deployment, load_deployment, local_endpoint, materialize
 from deploy.router import router_token
@@ -382,30 +383,28 @@ class Stack:
 
 def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default="one-host", metavar="FILE",
-                        help="deployment file: one-host (default), robot, workstation, or a path")
+                        help="deployment file: one-host, robot, workstation, or a path")
     parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                        help=f"router endpoint (repeatable; replaces the config's; one-host default {DEFAULT_ENDPOINT})")
+                        help=f"router endpoint (repeatable; replaces the config's; {DEFAULT_ENDPOINT} in one-host)")
     parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                         help="another router to link to (repeatable; replaces the config's)")
-    parser.add_argument("--namespace", default=None, metavar="NS", help="key prefix of this robot (default none)")
-    parser.add_argument("--etc", default=ETC, metavar="DIR", help=f"certificates and passwords.txt (default {ETC})")
+    parser.add_argument("--namespace", default=None, metavar="NS", help="key prefix of this robot")
+    parser.add_argument("--etc", default=ETC, metavar="DIR", help="certificates and passwords.txt")
     parser.add_argument("--service", action="append", default=None, metavar="NAME",
                         help="run only this service of the deployment (repeatable)")
     parser.add_argument("--no-services", action="store_true", help="run the router only")
     parser.add_argument("--no-router", action="store_true",
-                        help="run the services only, joining the router named by --connect (default "
-                             f"{DEFAULT_ENDPOINT}): one workstation router, one `up` per robot namespace")
-    parser.add_argument("--run-dir", default="run", metavar="DIR", help="logs and materialized configs (default ./run)")
-    parser.add_argument("--state-dir", default="state", metavar="DIR", help="service state (default ./state)")
-    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+                        help="run the services only, joining the router named by --connect ("
+                             f"{DEFAULT_ENDPOINT} when not given): one workstation router, one `up` per robot namespace")
+    parser.add_argument("--run-dir", default="run", metavar="DIR", help="logs and materialized configs")
+    parser.add_argument("--state-dir", default="state", metavar="DIR", help="service state")
+    parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                        help="least severe log lines written")
 
 
 def run(name: str, args: argparse.Namespace) -> int:
-    logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
-                        format="%(asctime)s launcher %(levelname)s %(message)s")
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _f: stop.set())
+    configure_logging("launcher", args.log_level)
+    stop = stop_on_signals(log)
     try:
         services = [] if args.no_services else args.service
         connect = args.connect or ([DEFAULT_ENDPOINT] if args.no_router else None)
@@ -418,10 +417,7 @@ def run(name: str, args: argparse.Namespace) -> int:
     log.info("up: router at %s; services %s; logs in %s; Ctrl-C stops", stack.endpoint,
              ", ".join(n for n in stack.processes if n != "router") or "none", stack.run_dir)
     try:
-        # A timed wait: a signal may land on one of Zenoh's threads, and Python runs its handler
-        # only when the main thread next runs bytecode (an untimed wait never returns).
-        while not stop.wait(0.2):
-            pass
+        wait_for_stop(stop)
     finally:
         stack.stop()
     return 0

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import copy
 import logging
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -288,14 +287,11 @@ def run(name: str, args: argparse.Namespace) -> int:
     except RuntimeError as exc:
         log.error("%s", exc)
         return 1
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    stop = runtime.stop_on_signals(log)
     with zenoh.open(runtime.session_config(args)) as session:
         view = StackView(rec, segment=not args.no_segments)
         subs = subscribe(session, Keys(args.namespace), view)
-        while not stop.wait(0.5):
-            pass
+        runtime.wait_for_stop(stop)
         for s in subs:
             s.undeclare()
     rec.flush()

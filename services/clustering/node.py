@@ -256,20 +256,19 @@ class ClusteringNode:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The clustering service's own options (beyond the contract's)."""
     parser.add_argument("--wait", type=float, default=5.0, metavar="S",
-                        help="seconds a situation's objects or action wait for the other half (default 5)")
+                        help="seconds a situation's objects or action wait for the other half")
     parser.add_argument("--max-pending-mb", type=float, default=64.0, metavar="MB",
-                        help="MiB of features half-joined situations may hold; the oldest is dropped beyond (default 64)")
+                        help="MiB of features half-joined situations may hold; the oldest is dropped beyond")
     parser.add_argument("--repeat-percepts", action="store_true",
                         help="answer a repeat of a clustered situation by publishing its current percepts "
                              "again (lets a restarted grounding catch up; the deployments turn it on)")
     for m in ("shape", "color", "action"):
         parser.add_argument(f"--{m}-eps", type=float, default=None, metavar="EPS",
-                            help=f"DBSCAN eps for {m} in embedded units (default: chosen from the data)")
+                            help=f"DBSCAN eps for {m} in embedded units; unset, it is chosen from the data")
         parser.add_argument(f"--{m}-min-samples", type=int, default=None, metavar="N",
-                            help=f"DBSCAN min_samples for {m} (default: round(ln n), clipped to [2, 2 dim])")
-    parser.add_argument("--shape-vfh-weight", type=float, default=None, metavar="W",
-                        help="weight of the VFH against the table-frame size in the shape modality "
-                             f"(default {ModalityConfig.vfh_weight})")
+                            help=f"DBSCAN min_samples for {m}; unset, round(ln n) clipped to [2, 2 dim]")
+    parser.add_argument("--shape-vfh-weight", type=float, default=ModalityConfig.vfh_weight, metavar="W",
+                        help="weight of the VFH against the table-frame size in the shape modality")
     fleet.add_argument(parser)
 
 
