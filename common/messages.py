@@ -1,4 +1,4 @@
-"""The messages of the wire contract (version 1), as validated dataclasses.
+"""The messages of the wire contract (version 2, ``docs/contract.md``), as validated dataclasses.
 
 Each type turns into a plain map with :meth:`to_wire` and back with :meth:`from_wire`, which checks
 every field and raises :class:`~common.wire.ContractError` naming the first one that is wrong.
@@ -213,13 +213,17 @@ class PointCloud(Message):
 class JointSamples(Message):
     """A chunk of the joint stream: ``t`` float64 ``[T]`` s, ``channels`` name -> float ``[T]``.
 
-    Channel values may contain NaN (a dropped sensor reading); the actions stage decides what to do
-    with them. ``subaction`` is the teleoperator's per-sample subaction index, when known.
+    ``seq`` is the chunk's index within the situation's action, from 0, and with ``situation`` it
+    identifies the chunk: a publisher sending the action again reuses the numbers, and a receiver
+    keeps the first chunk of each ``(situation, seq)``. ``end`` is true on the last chunk. Channel
+    values may contain NaN (a dropped sensor reading); the actions stage decides what to do with
+    them. ``subaction`` is the teleoperator's per-sample subaction index, when known.
     """
 
     situation: str
     t: np.ndarray
     channels: dict[str, np.ndarray]
+    seq: int
     end: bool = False
     subaction: np.ndarray | None = None
 
@@ -230,6 +234,7 @@ class JointSamples(Message):
             "situation": self.situation,
             "t": pack_array(np.asarray(self.t, dtype="<f8")),
             "channels": {k: pack_array(np.asarray(v, dtype="<f8")) for k, v in self.channels.items()},
+            "seq": int(self.seq),
             "end": bool(self.end),
         }
         if self.subaction is not None:
@@ -239,6 +244,8 @@ class JointSamples(Message):
     @classmethod
     def from_wire(cls, d: dict) -> JointSamples:
         situation = _situation(d)
+        # Required since version 2: without it a re-sent chunk cannot be told from a new one.
+        seq = _int(d, "seq", minimum=0)
         t = unpack_array(_req(d, "t"), "t", dtype=FLOAT_DTYPES, shape=[None], allow_nan=False).astype(np.float64)
         n = t.shape[0]
         raw = _req(d, "channels")
@@ -254,7 +261,7 @@ class JointSamples(Message):
         subaction = None
         if d.get("subaction") is not None:
             subaction = unpack_array(d["subaction"], "subaction", dtype=INT_DTYPES, shape=[n]).astype(np.int64)
-        return cls(situation=situation, t=t, channels=channels, end=_bool(d, "end"), subaction=subaction)
+        return cls(situation=situation, t=t, channels=channels, seq=seq, end=_bool(d, "end"), subaction=subaction)
 
 
 @dataclass

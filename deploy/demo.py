@@ -112,11 +112,10 @@ class ScenarioDriver:
         """What the robot's sensors and speech front end give for situation ``index``: its camera
         frame, its instruction and its joint stream (as :class:`SimulatedRobot` publishes them).
 
-        Publishing the same situation again puts the very same payloads again, stamps included.
-        A repeat is harmless only if it is one: re-stamped joint chunks (``t`` shifted to the new
-        time) are *new* chunks to the actions service, and one that restarted in between got the
-        first and the second publication together from the delivery cache and took them as one
-        stream twice as long, with another action feature (issue 8).
+        Publishing the same situation again puts the very same payloads again, stamps included,
+        and each joint chunk under its ``seq``: the actions service keeps the first chunk of each
+        ``(situation, seq)``, so a service that restarted in between and gets both publications
+        from the delivery cache assembles one stream, not two.
         """
         if self._payloads is None or self._payloads[0] != index:
             sit = self.scenario[index]

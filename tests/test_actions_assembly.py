@@ -1,4 +1,4 @@
-"""Gathering a situation's chunks: any order, duplicates, the end chunk, the quiet time."""
+"""Gathering a situation's chunks by their ``seq``: any order, repeats, a missing chunk, the end chunk."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from services.actions.assembly import ActionAssembler, repair_gaps
-from services.simulator.trajectories import simulate_action, split_into_chunks
+from services.actions.pipeline import ActionPipeline
+from services.simulator.trajectories import Trajectory, simulate_action, split_into_chunks
 
 
 def _chunks(seed: int = 0, seconds: float = 0.5, action: str = "push"):
@@ -15,88 +16,234 @@ def _chunks(seed: int = 0, seconds: float = 0.5, action: str = "push"):
 
 
 def _add(asm: ActionAssembler, situation: str, c: dict, now: float) -> str:
-    return asm.add(situation, c["t"], c["channels"], c["subaction"], c["end"], now)
+    return asm.add(situation, c["seq"], c["t"], c["channels"], c["subaction"], c["end"], now)
 
 
-def test_chunks_in_any_order_with_repeats_give_the_original_stream():
-    tr, chunks = _chunks()
-    asm = ActionAssembler(quiet_time=5.0, settle_time=0.2)
-    order = np.random.default_rng(1).permutation(len(chunks))
-    statuses = [_add(asm, "s1", chunks[i], 0.0) for i in order]
-    statuses += [_add(asm, "s1", chunks[i], 0.01) for i in order[:3]]       # repeats
-    assert statuses.count("added") == len(chunks) and statuses.count("duplicate") == 3
-    assert asm.poll(0.1) == []                 # end seen, still settling
-    (done,) = asm.poll(0.3)
-    assert done.ended and done.n_chunks == len(chunks) and not done.notes
+def _joined(chunks: list[dict]) -> Trajectory:
+    """The chunks' samples one after the other, as a trajectory (the stream they are cut from)."""
+    return Trajectory("", np.concatenate([c["t"] for c in chunks]),
+                      {k: np.concatenate([c["channels"][k] for c in chunks]) for k in chunks[0]["channels"]},
+                      np.concatenate([c["subaction"] for c in chunks]), [], np.zeros((0, 2)))
+
+
+def _assert_is(done, tr):
     np.testing.assert_array_equal(done.t, tr.t)
     np.testing.assert_array_equal(done.subaction, tr.subaction)
+    assert sorted(done.channels) == sorted(tr.channels)
     for k, v in tr.channels.items():
         np.testing.assert_array_equal(done.channels[k], v)
+
+
+def _feature(tr):
+    return ActionPipeline().run(tr.t, tr.channels, tr.subaction).feature
+
+
+def _resent(tr, dt: float, factor: float, seconds: float = 0.5) -> list[dict]:
+    """The action sent again: every stamp moved by ``dt``, every channel scaled by ``factor``, cut at
+    the same samples, so that each chunk carries the ``seq`` of the original chunk it repeats."""
+    out = split_into_chunks(tr, seconds)
+    for c in out:
+        c["t"] = c["t"] + dt
+        c["channels"] = {k: v * factor for k, v in c["channels"].items()}
+    return out
+
+
+def test_chunks_in_any_order_with_repeats_give_the_original_stream_as_soon_as_all_are_there():
+    tr, chunks = _chunks()
+    asm = ActionAssembler(quiet_time=5.0)
+    order = np.random.default_rng(2).permutation(len(chunks))
+    assert order[-1] != len(chunks) - 1        # the end chunk is not the last to arrive
+    statuses = []
+    for i in order[:-1]:
+        statuses.append(_add(asm, "s1", chunks[i], 0.0))
+        assert asm.poll(0.0) == []             # a chunk is still missing
+    statuses += [_add(asm, "s1", chunks[i], 0.01) for i in order[:3]]       # repeats
+    assert asm.poll(0.01) == []
+    statuses.append(_add(asm, "s1", chunks[order[-1]], 0.02))
+    assert statuses.count("added") == len(chunks) and statuses.count("duplicate") == 3
+    (done,) = asm.poll(0.02)                   # complete: handed out at once, no settling wait
+    assert done.ended and done.n_chunks == len(chunks) and done.missing == [] and not done.notes
+    _assert_is(done, tr)
     assert _add(asm, "s1", chunks[0], 1.0) == "finished"        # a late repeat changes nothing
     assert asm.poll(10.0) == [] and asm.pending == []
 
 
-def test_a_chunk_arriving_after_end_but_within_the_settle_time_is_kept():
+@pytest.mark.parametrize("order", ["after", "interleaved", "shuffled"])
+def test_a_resent_action_same_seq_restamped_halved_gives_the_first_copy_feature(order):
+    tr, first = _chunks(11, action="move")
+    again = _resent(tr, 8.0, 0.5)
+    assert [c["seq"] for c in again] == [c["seq"] for c in first] and len(first) > 3
+    want = _feature(tr)
+    assert not np.array_equal(_feature(_joined(again)).vector, want.vector)    # the copy gives another feature
+    assert tr.t[-1] - tr.t[0] > 8.0            # and overlaps the first in time
+    if order == "after":                       # the re-send after the whole first copy
+        feed = first + again
+    elif order == "interleaved":               # a delivery cache replaying both publications
+        feed = [c for pair in zip(first, again) for c in pair]
+    else:                                      # any order, as long as each first-copy chunk precedes its repeat
+        rng = np.random.default_rng(3)
+        feed = [first[i] for i in rng.permutation(len(first))]
+        for c in again:
+            at = next(j for j, x in enumerate(feed) if x["seq"] == c["seq"])
+            feed.insert(int(rng.integers(at + 1, len(feed) + 1)), c)
+    asm = ActionAssembler()
+    statuses = [_add(asm, "s", c, 0.0) for c in feed]
+    assert statuses.count("duplicate") == len(again)
+    (done,) = asm.poll(0.0)
+    _assert_is(done, tr)
+    got = ActionPipeline().run(done.t, done.channels, done.subaction).feature
+    np.testing.assert_array_equal(got.vector, want.vector)
+    assert got.n_subactions == want.n_subactions and done.t[-1] == tr.t[-1]     # the stamp is the first copy's
+    assert done.n_chunks == len(first) and not done.notes
+
+
+def test_the_first_chunk_received_for_a_seq_is_kept_whatever_the_later_ones_carry():
+    tr, chunks = _chunks(13)
+    other = _resent(tr, 0.0, 2.0)              # the same stamps, other values
+    asm = ActionAssembler()
+    feed = [other[1]] + chunks                 # chunk 1 arrives first from the other copy
+    statuses = [_add(asm, "s", c, 0.0) for c in feed]
+    assert statuses == ["added", "added", "duplicate"] + ["added"] * (len(chunks) - 2)
+    (done,) = asm.poll(0.0)
+    mixed = [other[1] if c["seq"] == 1 else c for c in chunks]
+    _assert_is(done, _joined(mixed))
+    assert done.n_chunks == len(chunks) and not done.notes
+
+
+def test_a_missing_chunk_waits_for_the_quiet_time_then_the_stream_is_used_without_it():
     tr, chunks = _chunks(2)
-    asm = ActionAssembler(settle_time=0.2)
-    _add(asm, "s", chunks[-1], 0.0)
-    for c in chunks[:-1]:
-        _add(asm, "s", c, 0.15)
-    assert asm.poll(0.3) == []
-    (done,) = asm.poll(0.4)
-    assert done.t.size == tr.t.size
+    asm = ActionAssembler(quiet_time=2.0)
+    for c in chunks:
+        if c["seq"] != 2:
+            _add(asm, "s", c, 0.0)
+    assert asm.poll(1.9) == []                 # the end chunk is there, chunk 2 is not
+    (done,) = asm.poll(2.0)
+    assert done.ended and done.missing == [2] and done.n_chunks == len(chunks) - 1
+    assert done.notes == [f"1 chunks missing (up to the end chunk's seq {len(chunks) - 1}): seq 2"]
+    _assert_is(done, _joined([c for c in chunks if c["seq"] != 2]))
+    # The chunk coming late, after the stream was handed out, changes nothing.
+    assert _add(asm, "s", chunks[2], 3.0) == "finished"
+
+
+def test_a_late_chunk_restarts_the_quiet_time_and_completes_the_stream():
+    tr, chunks = _chunks(3)
+    asm = ActionAssembler(quiet_time=2.0)
+    for c in chunks[1:]:
+        _add(asm, "s", c, 0.0)
+    assert asm.poll(1.5) == []
+    _add(asm, "s", chunks[0], 1.5)
+    (done,) = asm.poll(1.5)
+    assert done.missing == [] and not done.notes
+    _assert_is(done, tr)
 
 
 def test_no_end_chunk_closes_after_the_quiet_time_and_other_situations_are_unaffected():
     _, a = _chunks(3)
     _, b = _chunks(4)
-    asm = ActionAssembler(quiet_time=2.0, settle_time=0.1)
+    asm = ActionAssembler(quiet_time=2.0)
     for c in a[:-1]:                           # "a" never sends its end chunk
         _add(asm, "a", c, 0.0)
     for c in b:
         _add(asm, "b", c, 0.5)
-    (first,) = asm.poll(1.0)
+    (first,) = asm.poll(0.5)
     assert first.situation == "b" and first.ended
     assert asm.poll(1.9) == []
     (late,) = asm.poll(2.1)
-    assert late.situation == "a" and not late.ended
+    assert late.situation == "a" and not late.ended and late.missing == [] and late.n_chunks == len(a) - 1
+    _assert_is(late, _joined(a[:-1]))
 
 
-def test_overlapping_chunks_keep_one_sample_per_time_stamp():
-    tr, chunks = _chunks(5, seconds=1.0)
-    asm = ActionAssembler(settle_time=0.0)
-    c0, c1 = chunks[0], chunks[1]
-    overlap = {"t": np.concatenate([c0["t"][-10:], c1["t"]]),
-               "channels": {k: np.concatenate([c0["channels"][k][-10:], c1["channels"][k]]) for k in c1["channels"]},
-               "subaction": np.concatenate([c0["subaction"][-10:], c1["subaction"]]), "end": False}
-    _add(asm, "s", c0, 0.0)
-    _add(asm, "s", overlap, 0.0)
-    for c in chunks[2:]:
-        _add(asm, "s", c, 0.0)
+def test_no_end_chunk_and_a_gap_names_the_missing_seqs():
+    _, a = _chunks(5)
+    asm = ActionAssembler(quiet_time=1.0)
+    for c in a[:-1]:
+        if c["seq"] not in (1, 3):
+            _add(asm, "a", c, 0.0)
+    (done,) = asm.poll(1.0)
+    assert not done.ended and done.missing == [1, 3]
+    assert done.notes == [f"2 chunks missing (up to seq {len(a) - 2}, no end chunk): seq 1, 3"]
+
+
+def test_one_message_may_carry_the_whole_action():
+    tr, (whole,) = _chunks(6, seconds=60.0)
+    assert whole["seq"] == 0 and whole["end"]
+    asm = ActionAssembler()
+    assert _add(asm, "s", whole, 0.0) == "added"
     (done,) = asm.poll(0.0)
-    np.testing.assert_array_equal(done.t, tr.t)
-    assert any("repeated time stamps" in n for n in done.notes)
+    _assert_is(done, tr)
 
 
-def test_malformed_chunks_are_refused_and_the_situation_continues():
+def test_chunks_numbered_after_the_end_chunk_are_not_part_of_the_action():
+    tr, chunks = _chunks(7)
+    n = len(chunks)
+    stray = dict(chunks[-1], seq=n + 2, t=chunks[-1]["t"] + 5.0, end=False)   # sent after the end, out of contract
+    second_end = dict(chunks[-1], seq=n + 4)                                  # a second end, numbered later
+    asm = ActionAssembler()
+    _add(asm, "s", stray, 0.0)
+    _add(asm, "s", second_end, 0.0)
+    assert asm.poll(0.0) == []                 # end at seq n+4: seqs up to it are missing, wait
+    for c in chunks:
+        _add(asm, "s", c, 0.0)
+    (done,) = asm.poll(0.0)                    # the smallest end seq closes the action
+    _assert_is(done, tr)
+    assert done.n_chunks == n and done.missing == []
+    assert done.notes == [f"chunks numbered after the end chunk (seq {n - 1}) ignored: seq {n + 2}, {n + 4}"]
+
+
+def test_an_empty_chunk_counts_and_an_empty_end_chunk_closes_the_stream():
+    tr, chunks = _chunks(8)
+    n = len(chunks)
+    asm = ActionAssembler()
+    empty = {"seq": n, "t": np.zeros(0), "channels": {}, "subaction": None, "end": True}
+    assert _add(asm, "s", dict(empty, end=False, seq=0), 0.0) == "added"     # chunk 0 carries nothing
+    for c in chunks[1:]:
+        _add(asm, "s", dict(c, end=False), 0.0)
+    assert asm.poll(0.0) == []
+    assert _add(asm, "s", empty, 0.0) == "added"    # a driver that learns only afterwards that it is over
+    (done,) = asm.poll(0.0)
+    assert done.ended and done.n_chunks == n + 1 and done.missing == []
+    _assert_is(done, _joined(chunks[1:]))
+    asm.add("lonely", 0, np.zeros(0), {}, None, True, 0.0)
+    (alone,) = asm.poll(0.0)
+    assert alone.t.size == 0 and alone.notes == ["no samples arrived"]
+
+
+def test_overlapping_chunks_keep_one_sample_per_stamp_from_the_lowest_seq_in_any_order():
+    tr, chunks = _chunks(5, seconds=1.0)
+    c0, c1 = chunks[0], chunks[1]
+    overlap = {"seq": 1, "t": np.concatenate([c0["t"][-10:], c1["t"]]),
+               "channels": {k: np.concatenate([c0["channels"][k][-10:] + 1.0, c1["channels"][k]]) for k in c1["channels"]},
+               "subaction": np.concatenate([c0["subaction"][-10:], c1["subaction"]]), "end": False}
+    for feed in ([c0, overlap] + chunks[2:], chunks[2:] + [overlap, c0]):
+        asm = ActionAssembler()
+        for c in feed:
+            _add(asm, "s", c, 0.0)
+        (done,) = asm.poll(0.0)
+        _assert_is(done, tr)                   # chunk 0's samples, not the overlap's altered ones
+        assert done.notes == ["10 samples with repeated time stamps dropped"]
+
+
+def test_malformed_chunks_are_refused_not_held_and_the_situation_continues():
     tr, chunks = _chunks(6)
-    asm = ActionAssembler(settle_time=0.0)
+    asm = ActionAssembler()
     bad = dict(chunks[0], channels=dict(chunks[0]["channels"], arm_flex=chunks[0]["channels"]["arm_flex"][:-1]))
     with pytest.raises(ValueError, match="arm_flex"):
         _add(asm, "s", bad, 0.0)
     with pytest.raises(ValueError, match="t"):
-        asm.add("s", np.array([0.0, np.nan]), {"x": np.zeros(2)}, None, False, 0.0)
+        asm.add("s", 0, np.array([0.0, np.nan]), {"x": np.zeros(2)}, None, False, 0.0)
     with pytest.raises(ValueError, match="subaction"):
-        asm.add("s", chunks[0]["t"], chunks[0]["channels"], chunks[0]["subaction"][:2], False, 0.0)
-    for c in chunks:
-        _add(asm, "s", c, 0.0)
+        asm.add("s", 0, chunks[0]["t"], chunks[0]["channels"], chunks[0]["subaction"][:2], False, 0.0)
+    for seq in (-1, 1.0, True, None, 100_000):
+        with pytest.raises(ValueError, match="seq"):
+            asm.add("s", seq, chunks[0]["t"], chunks[0]["channels"], None, False, 0.0)
+    assert [_add(asm, "s", c, 0.0) for c in chunks] == ["added"] * len(chunks)   # seq 0 was free still
     (done,) = asm.poll(0.0)
-    assert done.t.size == tr.t.size
+    _assert_is(done, tr)
 
 
 def test_channels_and_marks_missing_from_some_chunks():
     tr, chunks = _chunks(7)
-    asm = ActionAssembler(settle_time=0.0)
+    asm = ActionAssembler()
     for i, c in enumerate(chunks):
         if i == 1:
             c = dict(c, channels={k: v for k, v in c["channels"].items() if k != "wrist_roll"}, subaction=None)
@@ -109,9 +256,9 @@ def test_channels_and_marks_missing_from_some_chunks():
 
 def test_runaway_stream_is_dropped():
     asm = ActionAssembler(max_samples=100)
-    asm.add("s", np.arange(80.0), {"x": np.zeros(80)}, None, False, 0.0)
+    asm.add("s", 0, np.arange(80.0), {"x": np.zeros(80)}, None, False, 0.0)
     with pytest.raises(ValueError, match="longer"):
-        asm.add("s", np.arange(80.0, 160.0), {"x": np.zeros(80)}, None, False, 0.0)
+        asm.add("s", 1, np.arange(80.0, 160.0), {"x": np.zeros(80)}, None, False, 0.0)
     assert asm.is_finished("s") and asm.pending == []
 
 
@@ -123,131 +270,3 @@ def test_repair_gaps():
     assert set(np.unique(flag)) <= {0.0, 1.0}
     with pytest.raises(ValueError):
         repair_gaps(t, np.full(6, np.nan))
-
-
-def test_an_empty_end_chunk_closes_the_stream():
-    tr, chunks = _chunks(8)
-    asm = ActionAssembler(settle_time=0.1)
-    assert asm.add("s", np.zeros(0), {}, None, False, 0.0) == "empty" and asm.pending == []
-    for c in chunks[:-1]:
-        _add(asm, "s", c, 0.0)
-    assert asm.add("s", np.zeros(0), {}, None, True, 0.0) == "added"
-    (done,) = asm.poll(0.2)
-    assert done.ended and done.t.size == tr.t.size - chunks[-1]["t"].size
-    asm.add("lonely", np.zeros(0), {}, None, True, 0.0)
-    (alone,) = asm.poll(0.2)
-    assert alone.t.size == 0 and alone.notes == ["only an empty end chunk arrived"]
-
-
-# --- a situation's stream received more than once (issue 8) -------------------------------------------
-
-def _shifted(tr, dt: float):
-    """The same recorded trajectory published again at a later time: every stamp moved by ``dt``."""
-    from services.simulator.trajectories import Trajectory
-    return Trajectory(tr.action, tr.t + dt, tr.channels, tr.subaction, tr.subactions, tr.motion + dt)
-
-
-def _feature(t, channels, marks):
-    from services.actions.pipeline import ActionPipeline
-    return ActionPipeline().run(t, channels, marks).feature
-
-
-def _assemble(copies: list[list[dict]], order: str, seed: int = 0):
-    """Feed several copies' chunks to one assembler: one copy after the other ("sequential"), one chunk
-    of each in turn ("interleaved", as a delivery cache replays two publications), or shuffled."""
-    asm = ActionAssembler(quiet_time=5.0, settle_time=0.2)
-    if order == "sequential":
-        feed = [c for copy in copies for c in copy]
-    else:
-        feed = [copy[i] for i in range(max(map(len, copies))) for copy in copies if i < len(copy)]
-        if order == "shuffled":
-            feed = [feed[i] for i in np.random.default_rng(seed).permutation(len(feed))]
-    statuses = [_add(asm, "s", c, 0.0) for c in feed]
-    (done,) = asm.poll(1.0)
-    return done, statuses
-
-
-def _assert_is(done, tr):
-    np.testing.assert_array_equal(done.t, tr.t)
-    np.testing.assert_array_equal(done.subaction, tr.subaction)
-    for k, v in tr.channels.items():
-        np.testing.assert_array_equal(done.channels[k], v)
-    got, want = _feature(done.t, done.channels, done.subaction), _feature(tr.t, tr.channels, tr.subaction)
-    np.testing.assert_array_equal(got.vector, want.vector)
-    assert got.n_subactions == want.n_subactions
-
-
-@pytest.mark.parametrize("order", ["interleaved", "shuffled", "sequential"])
-def test_a_restamped_second_copy_is_dropped_and_the_feature_is_the_single_copy_feature(order):
-    # The driver's republication after a timeout, 8 s later; a restarted service gets both from the cache.
-    tr, chunks = _chunks(11, action="move")
-    again = split_into_chunks(_shifted(tr, 8.0), 0.5)
-    assert tr.t[-1] - tr.t[0] > 8.0            # the copies overlap in time: no split by time alone
-    done, statuses = _assemble([chunks, again], order, seed=3)
-    assert statuses.count("added") == 2 * len(chunks)      # every re-stamped chunk looks new on its own
-    _assert_is(done, tr)                                    # the earliest copy, untouched
-    assert done.copies == 2 and done.n_chunks == len(chunks) and done.ended
-    assert any("second copy" in n and "+8.000 s" in n for n in done.notes), done.notes
-
-
-def test_restamped_copies_on_a_wall_clock_rechunked_and_three_of_them():
-    # As deploy/demo.py published before its fix: stamps from time.time() (~1.7e9 s), and two
-    # republications, the last one cut into chunks of another length (no chunk of it has the
-    # length of one held, so only samples can be matched, not chunks).
-    tr, _ = _chunks(12, action="move")
-    first = _shifted(tr, 1_765_000_000.123)
-    copies = [split_into_chunks(_shifted(tr, 1_765_000_000.123 + dt), seconds)
-              for dt, seconds in ((0.0, 0.5), (9.37, 0.5), (31.9, 0.8))]
-    jitter = np.random.default_rng(0)           # stamps converted anew: within a few ulps of a shift
-    for c in copies[1]:
-        c["t"] = c["t"] + jitter.uniform(-5e-7, 5e-7, c["t"].size)
-    done, _ = _assemble(copies, "shuffled", seed=5)
-    _assert_is(done, first)
-    assert done.copies == 3
-    assert any("+9.370 s, +31.900 s" in n for n in done.notes), done.notes
-
-
-def test_identical_copies_are_duplicates_and_change_nothing():
-    tr, chunks = _chunks(13)
-    done, statuses = _assemble([chunks, chunks, chunks], "shuffled", seed=1)
-    assert statuses.count("duplicate") == 2 * len(chunks)
-    _assert_is(done, tr)
-    assert done.copies == 1 and not done.notes
-    # The same stamps and samples cut into other chunks: overlapping chunks that agree, one stream.
-    done, _ = _assemble([chunks, split_into_chunks(tr, 0.8)], "shuffled", seed=2)
-    _assert_is(done, tr)
-    assert done.copies == 1 and done.notes == [f"{tr.t.size} samples with repeated time stamps dropped"]
-
-
-def test_a_genuine_long_stream_with_identical_idle_chunks_is_not_split():
-    # Two actions back to back under one situation (24 s, 8 subactions), noise-free so that idle
-    # stretches give chunks with exactly the same samples at different times: no copy, no split.
-    from services.simulator.trajectories import Trajectory
-    rng = np.random.default_rng(14)
-    a = simulate_action("move", rng, noise=False)
-    b = simulate_action("pull", rng, noise=False, t0=a.t[-1] + 0.02)
-    tr = Trajectory("move+pull", np.concatenate([a.t, b.t]),
-                    {k: np.concatenate([a.channels[k], b.channels[k]]) for k in a.channels},
-                    np.concatenate([a.subaction, b.subaction + a.subaction.max() + 1]), a.subactions + b.subactions,
-                    np.concatenate([a.motion, b.motion]))
-    chunks = split_into_chunks(tr, 0.1)
-    keys = [(c["subaction"].tobytes(), *(v.tobytes() for v in c["channels"].values())) for c in chunks]
-    assert len(set(keys)) < len(keys)           # the test is meaningful: some chunks repeat bytewise
-    for order in ("sequential", "shuffled"):
-        done, _ = _assemble([chunks], order, seed=2)
-        _assert_is(done, tr)
-        assert done.copies == 1 and not done.notes
-
-
-def test_a_stream_that_restarts_from_its_first_stamp_keeps_the_first_complete_copy():
-    # Time goes back to the start: the same stamps again, other samples (the action recorded anew).
-    tr_a, a = _chunks(15, action="move")
-    tr_b, b = _chunks(16, action="move")
-    assert a[0]["t"][0] == b[0]["t"][0]
-    done, _ = _assemble([a, b], "sequential")
-    _assert_is(done, tr_a)
-    assert done.copies == 2 and any("restarted" in n for n in done.notes), done.notes
-    # The first copy broke off (no end chunk, its tail lost): the second is the first complete one.
-    done, _ = _assemble([a[:-3], b], "sequential")
-    _assert_is(done, tr_b)
-    assert done.copies == 2

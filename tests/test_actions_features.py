@@ -57,6 +57,7 @@ def test_simulated_trajectories_follow_the_contract_and_the_seed():
         assert a.t.size != c.t.size or not np.array_equal(a.channels["arm_flex"], c.channels["arm_flex"])
     chunks = split_into_chunks(simulate_action("move", np.random.default_rng(1)), 0.7)
     assert [c["end"] for c in chunks].count(True) == 1 and chunks[-1]["end"]
+    assert [c["seq"] for c in chunks] == list(range(len(chunks)))
     assert np.all(np.diff(np.concatenate([c["t"] for c in chunks])) > 0)
 
 

@@ -23,14 +23,14 @@ def _messages(situation: str, tr, seconds: float = 0.8, drop_end: bool = False) 
     for c in split_into_chunks(tr, seconds):
         if drop_end and c["end"]:
             continue
-        out.append(JointSamples(situation=situation, t=c["t"], channels=c["channels"], subaction=c["subaction"],
-                                end=c["end"]))
+        out.append(JointSamples(situation=situation, t=c["t"], channels=c["channels"], seq=c["seq"],
+                                subaction=c["subaction"], end=c["end"]))
     return out
 
 
 def test_service_turns_joint_chunks_into_action_features(start_service, zsession):
-    # Shuffled chunks: an end chunk may come first, its stragglers up to the whole burst later.
-    svc = start_service("actions", "--quiet-time", "2.0", "--settle-time", "1.0")
+    # Shuffled chunks: an end chunk may come first, the chunks numbered before it up to the whole burst later.
+    svc = start_service("actions", "--quiet-time", "2.0")
     got: dict[str, ActionFeatures] = {}
     lock = threading.Lock()
 
@@ -53,14 +53,15 @@ def test_service_turns_joint_chunks_into_action_features(start_service, zsession
     del tr_missing.channels["wrist_roll"]
     batches.append(_messages("missing-channel", tr_missing))
     batches.append(_messages("no-end", simulate_action("push", rng), drop_end=True))
-    # The same situation published twice, the second time re-stamped 8 s later (a driver's republication;
-    # a restarted service gets both from the delivery cache): one feature, the first copy's.
+    # The same situation sent twice, the second time re-stamped 8 s later with halved values under the
+    # same seq numbers (a driver's republication; a restarted service gets both from the delivery
+    # cache), each first-copy chunk before its repeat: one feature, the first copy's.
     tr_twice = simulate_action("move", rng)
-    shifted = Trajectory(tr_twice.action, tr_twice.t + 8.0, tr_twice.channels, tr_twice.subaction,
-                         tr_twice.subactions, tr_twice.motion + 8.0)
-    batches.append(_messages("twice", tr_twice) + _messages("twice", shifted))
+    resent = Trajectory(tr_twice.action, tr_twice.t + 8.0, {k: v * 0.5 for k, v in tr_twice.channels.items()},
+                        tr_twice.subaction, tr_twice.subactions, tr_twice.motion + 8.0)
+    twice = [m for pair in zip(_messages("twice", tr_twice), _messages("twice", resent)) for m in pair]
     tr_bad = simulate_action("move", rng)
-    bad_len = JointSamples(situation="mismatched", t=tr_bad.t, end=True,
+    bad_len = JointSamples(situation="mismatched", t=tr_bad.t, seq=0, end=True,
                            channels=dict(tr_bad.channels, torso_lift=tr_bad.channels["torso_lift"][:-5]))
 
     payloads = []
@@ -69,6 +70,7 @@ def test_service_turns_joint_chunks_into_action_features(start_service, zsession
         msgs = list(batch)
         perm = order.permutation(len(msgs))
         payloads.append([encode(msgs[i]) for i in perm] + [encode(msgs[perm[0]])])   # shuffled, one repeat
+    payloads.append([encode(m) for m in twice])
     zsession.put(K.joints, b"\x93garbage")
     zsession.put(K.joints, encode(bad_len))
     # Round-robin across situations: chunks of different actions interleave on the wire.
@@ -103,7 +105,7 @@ def test_service_turns_joint_chunks_into_action_features(start_service, zsession
     assert "missing-channel: no action feature" in log and "wrist_roll" in log
     assert "no-end: no end chunk within 2.0 s" in log
     assert "nan-samples: 3 NaN samples" in log
-    assert "twice: second copy of the stream received (2 copies: the same samples re-stamped by +8.000 s)" in log
+    assert [line for line in log.splitlines() if "situation twice:" in line and " INFO " not in line] == []
     sub.undeclare()
     assert svc.stop() == 0
 

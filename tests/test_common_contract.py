@@ -47,7 +47,7 @@ def test_big_endian_input_is_sent_little_endian():
 @pytest.mark.parametrize("msg", [
     _cloud(),
     JointSamples("s1", np.linspace(0, 1, 5), {"torso_lift": np.zeros(5), "gripper_closing": np.ones(5)},
-                 end=True, subaction=np.array([0, 0, 1, 1, 1])),
+                 seq=3, end=True, subaction=np.array([0, 0, 1, 1, 1])),
     Utterance("s1", "please lift up the red coke", tokens=["please", "lift up", "the", "red", "coke"]),
     _objects(),
     ActionFeatures("s1", np.arange(30, dtype=np.float32), 4),
@@ -78,9 +78,16 @@ def _wire(msg, **changes):
     (PointCloud, _wire(_cloud(), width="4"), "width"),
     (PointCloud, _wire(_cloud(), viewpoint=[0, 0]), "viewpoint"),
     (JointSamples, packb({"situation": "s", "t": pack_array(np.zeros(3)), "channels": {"arm_flex": pack_array(np.zeros(4))},
-                          "end": True}), "channels.arm_flex"),
-    (JointSamples, packb({"situation": "s", "t": pack_array(np.array([0, np.nan, 1.0])), "channels": {}, "end": True}), "t"),
-    (JointSamples, packb({"situation": "s", "t": pack_array(np.zeros(3)), "channels": {}}), "end"),
+                          "seq": 0, "end": True}), "channels.arm_flex"),
+    (JointSamples, packb({"situation": "s", "t": pack_array(np.array([0, np.nan, 1.0])), "channels": {}, "seq": 0,
+                          "end": True}), "t"),
+    (JointSamples, packb({"situation": "s", "t": pack_array(np.zeros(3)), "channels": {}, "seq": 0}), "end"),
+    # seq is required (a version-1 chunk without it is refused) and an integer >= 0.
+    (JointSamples, packb({"situation": "s", "t": pack_array(np.zeros(3)), "channels": {}, "end": True}), "seq"),
+    (JointSamples, packb({"situation": "s", "t": pack_array(np.zeros(3)), "channels": {}, "seq": -1, "end": True}), "seq"),
+    (JointSamples, packb({"situation": "s", "t": pack_array(np.zeros(3)), "channels": {}, "seq": 1.0, "end": True}), "seq"),
+    (JointSamples, packb({"situation": "s", "t": pack_array(np.zeros(3)), "channels": {}, "seq": True, "end": True}), "seq"),
+    (JointSamples, packb({"situation": "s", "t": pack_array(np.zeros(3)), "channels": {}, "seq": "0", "end": True}), "seq"),
     (ObjectFeatures, packb({**_objects().to_wire(), "objects": [{**_objects().objects[0].to_wire(),
                                                                 "shape": pack_array(np.zeros(307, np.float32))}]}),
      "objects[0].shape"),
@@ -99,6 +106,30 @@ def test_validation_names_the_wrong_field(cls, payload, field):
     with pytest.raises(ContractError) as info:
         decode(cls, payload)
     assert info.value.field == field, str(info.value)
+
+
+def test_version_2_messages_with_their_optional_fields_decode():
+    """A version-2 publisher's optional fields (per-object percepts, senses, a resolved referent) are
+    accepted: decoding them gives the fields this code reads, and no error."""
+    clusters = packb({"situation": "s2", "revision": 4, "percepts": ["shape:1", "color:0", "action:2"],
+                      "relabeled": {"s1": ["shape:1"]}, "objects": [{"index": 0, "percepts": ["shape:1", "color:0"]}],
+                      "action": "action:2", "relabeled_objects": {"s1": [{"index": 0, "percepts": ["shape:1"]}]}})
+    c = decode(PerceptClusters, clusters)
+    assert c.percepts == ["shape:1", "color:0", "action:2"] and c.relabeled == {"s1": ["shape:1"]}
+    assert decode(PerceptClusters, packb({"situation": "s", "revision": 0, "percepts": [], "action": None})).percepts == []
+    sense = {"percept": "shape:1", "count": 3, "confidence": 0.75}
+    mappings = packb({"situations": 3, "words": {"coke": {**sense, "senses": [sense, {**sense, "percept": "color:2"}]}},
+                      "percepts": {"shape:1": {"word": "coke", "count": 3, "confidence": 0.75}},
+                      "auxiliary": ["the"], "phrases": ["coca cola"]})
+    m = decode(Mappings, mappings)
+    assert m.words["coke"]["percept"] == "shape:1" and m.percepts["shape:1"]["word"] == "coke"
+    interpretation = packb({"tokens": ["lift up", "the", "coke"],
+                            "grounded": [{"token": "lift up", "percept": "action:2", "auxiliary": False, "confidence": 0.9},
+                                         {"token": "the", "percept": None, "auxiliary": True, "confidence": 1.0},
+                                         {"token": "coke", "percept": "shape:1", "auxiliary": False, "confidence": 0.8}],
+                            "referent": {"object": 0, "confidence": 0.8, "candidates": [{"object": 0, "score": 0.8}]},
+                            "action": {"percept": "action:2", "confidence": 0.9}})
+    assert decode(Interpretation, interpretation).tokens == ["lift up", "the", "coke"]
 
 
 def test_payload_over_the_limit_is_refused_before_decoding():

@@ -56,7 +56,7 @@ def test_an_action_vector_of_3e38_is_refused():
 def test_a_velocity_channel_of_3e38_and_an_infinite_channel_are_refused():
     t = np.linspace(0, 1, 5)
     for value, text in ((3e38, "3e+38"), (np.inf, "inf")):
-        wire = JointSamples("s", t, {"base_velocity": np.full(5, value)}, end=True).to_wire()
+        wire = JointSamples("s", t, {"base_velocity": np.full(5, value)}, seq=0, end=True).to_wire()
         assert text in _refused(JointSamples, wire, "channels.base_velocity")
 
 

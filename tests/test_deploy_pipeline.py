@@ -26,6 +26,7 @@ import threading
 import pytest
 import zenoh
 
+from common.messages import JointSamples, decode
 from conftest import free_port, wait_for
 from deploy.demo import ScenarioDriver, query_mappings
 from deploy.launcher import Stack
@@ -120,12 +121,8 @@ def test_two_hosts_over_tls_learn_the_same_mappings_as_one_host(reference, etc, 
 
 
 def test_a_situation_published_again_is_the_same_data(router):
-    """The driver's republication of a situation not learned in time is a repeat, byte for byte.
-
-    Re-stamped joint chunks were new chunks to the actions service: one restarted in between got
-    both publications from the delivery cache and made one stream of them, with another action
-    feature (the fault test's "drag" difference, issue 8).
-    """
+    """The driver's republication of a situation not learned in time is a repeat, byte for byte,
+    every joint chunk under the same ``seq`` (numbered 0, 1, ... with ``end`` on the last)."""
     from common.keys import Keys
     from common.zenoh_config import build_config
     from services.simulator.scenario import Scenario
@@ -161,6 +158,9 @@ def test_a_situation_published_again_is_the_same_data(router):
         got = heard[key]
         assert len(got) == n, (key, len(got), n)
         assert got[:n // 2] == got[n // 2:], f"{key}: the second publication differs from the first"
+    chunks = [decode(JointSamples, p) for p in heard[keys.joints][:n_chunks]]
+    assert [c.seq for c in chunks] == list(range(n_chunks))
+    assert [c.end for c in chunks] == [False] * (n_chunks - 1) + [True]
 
 
 def _faulty_run(stacks: dict, faults: dict, publish_cfg, query_cfg, keys):

@@ -36,7 +36,7 @@ def _valid() -> dict[type, dict]:
     pts[0] = np.nan
     return {
         PointCloud: PointCloud("s", pts, width=3, height=2, colors=np.zeros((6, 3), np.uint8)).to_wire(),
-        JointSamples: JointSamples("s", np.linspace(0, 1, 4), {"arm_flex_joint": np.zeros(4)}, end=True,
+        JointSamples: JointSamples("s", np.linspace(0, 1, 4), {"arm_flex_joint": np.zeros(4)}, seq=0, end=True,
                                    subaction=np.zeros(4, np.int32)).to_wire(),
         Utterance: Utterance("s", "lift the cup", tokens=["lift", "the", "cup"]).to_wire(),
         ObjectFeatures: ObjectFeatures("s", [0.0, 0.0, 1.0, -1.0], [ObjectFeature(
@@ -228,7 +228,7 @@ def _valid_situation(session, service: str) -> bool:
             t = np.linspace(0, 4, 200)
             chans = {c: np.sin(t * (i + 1)) * 0.2 for i, c in enumerate(
                 ("torso_lift", "arm_flex", "wrist_roll", "base_velocity", "gripper_closing"))}
-            session.put(K.joints, encode(JointSamples(sid, t, chans, end=True)))
+            session.put(K.joints, encode(JointSamples(sid, t, chans, seq=0, end=True)))
         elif service == "clustering":
             session.put(K.object_features, packb({**VALID[ObjectFeatures], "situation": sid}))
             session.put(K.action_features, packb({**VALID[ActionFeatures], "situation": sid}))

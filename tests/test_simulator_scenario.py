@@ -51,6 +51,7 @@ def test_messages_follow_the_contract():
     assert np.isnan(cloud.points[:, 0]).any()
     chunks = [decode(JointSamples, encode(m)) for m in sit.joint_messages(chunk_seconds=0.5, t0=100.0)]
     assert len(chunks) > 2 and [c.end for c in chunks] == [False] * (len(chunks) - 1) + [True]
+    assert [c.seq for c in chunks] == list(range(len(chunks)))
     t = np.concatenate([c.t for c in chunks])
     assert t[0] >= 100.0 and np.all(np.diff(t) > 0)
     assert len(t) == len(sit.trajectory.t)

@@ -28,16 +28,15 @@ def start(session, keys, args, log):
     from services.actions.assembly import ActionAssembler
     from services.actions.node import ActionsNode
 
-    assembler = ActionAssembler(quiet_time=args.quiet_time, settle_time=args.settle_time)
+    assembler = ActionAssembler(quiet_time=args.quiet_time)
     return ActionsNode(session, keys, assembler, build_pipeline(args), log)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = service_parser("actions", "Joint streams to the paper's 6x5 action features (Roesler 2020).")
     parser.add_argument("--quiet-time", type=float, default=5.0, metavar="S",
-                        help="close a stream with no end chunk after S seconds without chunks, with a warning (default 5)")
-    parser.add_argument("--settle-time", type=float, default=0.25, metavar="S",
-                        help="wait S seconds after the end chunk for late chunks (default 0.25)")
+                        help="close an incomplete stream (no end chunk, or a chunk before it missing) after S seconds "
+                             "without chunks, with a warning (default 5)")
     parser.add_argument("--channel-map", default=None, metavar="FILE|NAME",
                         help="JSON map from the robot's joint names to the contract's channels, or a built-in "
                              "name ('hsr'); default: the stream already uses the contract's names")

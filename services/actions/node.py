@@ -59,7 +59,7 @@ class ActionsNode:
             return
         try:
             with self.lock:
-                status = self.assembler.add(msg.situation, msg.t, msg.channels, msg.subaction, msg.end,
+                status = self.assembler.add(msg.situation, msg.seq, msg.t, msg.channels, msg.subaction, msg.end,
                                             time.monotonic())
         except ValueError as exc:
             self.log.error("situation %s: chunk dropped: %s", msg.situation, exc)
@@ -68,7 +68,7 @@ class ActionsNode:
             self.log.exception("situation %s: chunk failed", msg.situation)
             return
         if status != "added":
-            self.log.debug("situation %s: %s chunk ignored", msg.situation, status)
+            self.log.debug("situation %s: %s chunk seq %d ignored", msg.situation, status, msg.seq)
 
     def _work(self) -> None:
         while not self.stopping.wait(self.poll_interval):

@@ -85,11 +85,11 @@ class Situation:
                           colors=frame.colors, stamp=stamp, frame=FRAME, viewpoint=[0.0, 0.0, 0.0])
 
     def joint_messages(self, chunk_seconds: float = 1.0, t0: float = 0.0) -> list[JointSamples]:
-        """The joint stream as JointSamples chunks, the last one marked ``end``."""
+        """The joint stream as JointSamples chunks, ``seq`` 0, 1, ... in time order, the last one marked ``end``."""
         traj = self.trajectory
         shifted = trajectories.Trajectory(traj.action, traj.t + t0, traj.channels, traj.subaction, traj.subactions,
                                           traj.motion + t0)
-        return [JointSamples(situation=self.situation, t=c["t"], channels=c["channels"], end=c["end"],
+        return [JointSamples(situation=self.situation, t=c["t"], channels=c["channels"], seq=c["seq"], end=c["end"],
                              subaction=c["subaction"])
                 for c in trajectories.split_into_chunks(shifted, chunk_seconds)]
 

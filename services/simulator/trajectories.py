@@ -247,8 +247,9 @@ def split_into_chunks(traj: Trajectory, chunk_seconds: float = 1.0) -> list[dict
     Returns
     -------
     list of dict
-        Each ``{"t": (T_i,), "channels": {name: (T_i,)}, "subaction": (T_i,), "end": bool}``, the
-        fields of a JointSamples message without the situation; ``end`` is True on the last one.
+        Each ``{"seq": i, "t": (T_i,), "channels": {name: (T_i,)}, "subaction": (T_i,), "end": bool}``,
+        the fields of a JointSamples message without the situation; ``seq`` counts from 0 and ``end``
+        is True on the last one.
     """
     if chunk_seconds <= 0:
         raise ValueError("chunk_seconds must be positive")
@@ -256,8 +257,8 @@ def split_into_chunks(traj: Trajectory, chunk_seconds: float = 1.0) -> list[dict
     edges = np.unique(np.append(edges, traj.t.size))
     edges = edges[edges > 0]
     chunks, lo = [], 0
-    for hi in edges:
-        chunks.append({"t": traj.t[lo:hi], "channels": {c: v[lo:hi] for c, v in traj.channels.items()},
+    for seq, hi in enumerate(edges):
+        chunks.append({"seq": seq, "t": traj.t[lo:hi], "channels": {c: v[lo:hi] for c, v in traj.channels.items()},
                        "subaction": traj.subaction[lo:hi], "end": False})
         lo = hi
     chunks[-1]["end"] = True
