@@ -119,7 +119,7 @@ def test_a_missing_chunk_waits_for_the_quiet_time_then_the_stream_is_used_withou
     assert asm.poll(1.9) == []                 # the end chunk is there, chunk 2 is not
     (done,) = asm.poll(2.0)
     assert done.ended and done.missing == [2] and done.n_chunks == len(chunks) - 1
-    assert done.notes == [f"1 chunks missing (up to the end chunk's seq {len(chunks) - 1}): seq 2"]
+    assert done.notes == [f"1 of the {len(chunks)} chunks missing: seq 2"]
     _assert_is(done, _joined([c for c in chunks if c["seq"] != 2]))
     # The chunk coming late, after the stream was handed out, changes nothing.
     assert _add(asm, "s", chunks[2], 3.0) == "finished"
@@ -161,7 +161,7 @@ def test_no_end_chunk_and_a_gap_names_the_missing_seqs():
             _add(asm, "a", c, 0.0)
     (done,) = asm.poll(1.0)
     assert not done.ended and done.missing == [1, 3]
-    assert done.notes == [f"2 chunks missing (up to seq {len(a) - 2}, no end chunk): seq 1, 3"]
+    assert done.notes == [f"2 of the {len(a) - 1} chunks up to seq {len(a) - 2} (no end chunk) missing: seq 1, 3"]
 
 
 def test_one_message_may_carry_the_whole_action():

@@ -236,8 +236,8 @@ def _concatenate(situation: str, p: _Pending) -> Assembled:
     seqs = sorted(k for k in p.chunks if k <= last)
     missing = sorted(set(range(last + 1)) - set(seqs))
     if missing:
-        upto = f"up to the end chunk's seq {last}" if p.end_seq is not None else f"up to seq {last}, no end chunk"
-        notes.append(f"{len(missing)} chunks missing ({upto}): seq {_seq_list(missing)}")
+        which = f"{last + 1} chunks" if p.end_seq is not None else f"{last + 1} chunks up to seq {last} (no end chunk)"
+        notes.append(f"{len(missing)} of the {which} missing: seq {_seq_list(missing)}")
     chunks = [p.chunks[k] for k in seqs if p.chunks[k].t.size]
     if not chunks:
         return Assembled(situation=situation, t=np.zeros(0), channels={}, subaction=None, ended=p.end_seq is not None,
