@@ -270,3 +270,11 @@ def test_repair_gaps():
     assert set(np.unique(flag)) <= {0.0, 1.0}
     with pytest.raises(ValueError):
         repair_gaps(t, np.full(6, np.nan))
+
+
+def test_many_missing_chunks_are_named_briefly():
+    asm = ActionAssembler(quiet_time=1.0)
+    asm.add("s", 30, np.arange(5.0), {"x": np.zeros(5)}, None, True, 0.0)
+    (done,) = asm.poll(1.0)
+    assert done.missing == list(range(30))
+    assert done.notes[0] == "30 of the 31 chunks missing: seq 0, 1, 2, 3, 4, 5, 6, 7, 8, 9 and 20 more"

@@ -173,3 +173,15 @@ def test_put_and_get_through_an_in_process_router(router):
                 break
         sub.undeclare()
     assert got and got[0].text == "hello"
+
+
+def test_the_contract_document_states_the_size_limits_of_the_code():
+    from pathlib import Path
+
+    text = " ".join((Path(__file__).resolve().parents[1] / "docs" / "contract.md").read_text().split())
+    for cls in (PointCloud, JointSamples, PerceptClusters, ObjectFeatures, Utterance, ActionFeatures):
+        n = cls.max_bytes
+        size = f"{n // 1024 ** 2} MiB" if n >= 1024 ** 2 else f"{n // 1024} KiB"
+        assert f"{cls.__name__} {size}" in text, (cls.__name__, size)
+    from common.wire import DEFAULT_MAX_BYTES, MAX_LIST_LEN
+    assert f"others {DEFAULT_MAX_BYTES // 1024 ** 2} MiB" in text and f"{MAX_LIST_LEN:,}" in text
