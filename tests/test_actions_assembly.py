@@ -117,6 +117,7 @@ def test_a_missing_chunk_waits_for_the_quiet_time_then_the_stream_is_used_withou
         if c["seq"] != 2:
             _add(asm, "s", c, 0.0)
     assert asm.poll(1.9) == []                 # the end chunk is there, chunk 2 is not
+    assert _add(asm, "s", chunks[0], 1.9) == "duplicate"    # a repeat is no new chunk: the clock runs on
     (done,) = asm.poll(2.0)
     assert done.ended and done.missing == [2] and done.n_chunks == len(chunks) - 1
     assert done.notes == [f"1 of the {len(chunks)} chunks missing: seq 2"]

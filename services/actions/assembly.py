@@ -112,8 +112,8 @@ class ActionAssembler:
     Parameters
     ----------
     quiet_time : float
-        Seconds without a new chunk after which an incomplete stream (no ``end`` chunk, or a chunk
-        before it missing) is closed anyway.
+        Seconds without a new chunk (a repeat of a held ``seq`` does not count) after which an
+        incomplete stream (no ``end`` chunk, or a chunk before it missing) is closed anyway.
     max_samples : int
         Refuse a situation growing beyond this many samples (a runaway producer).
     max_chunks : int
@@ -181,7 +181,7 @@ class ActionAssembler:
         seq = int(seq)
         p = self._pending.get(situation)
         if p is not None and seq in p.chunks:
-            p.last_arrival = now
+            # Not "new" either: a publisher repeating what was held cannot keep a gap open forever.
             return "duplicate"
         validate_chunk(t, channels, subaction)
         if p is None:
