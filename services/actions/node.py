@@ -2,9 +2,9 @@
 
 The Zenoh callback only decodes and hands the chunk to the node's worker thread, which owns the
 assembler: it adds the chunk, runs the pipeline on every stream that is complete and publishes.
-While a stream is open the worker also looks every ``poll_interval`` seconds with no chunk, since a
-stream completes by time too (its settle time after the end chunk, its quiet time without one). A
-bad chunk or a bad stream is logged with its situation and never stops the service.
+A stream is complete as soon as its end chunk and every chunk numbered before it are in; while an
+incomplete one is open the worker also looks every ``poll_interval`` seconds with no chunk, since it
+then closes by time (its quiet time without chunks, the missing ``seq`` named). A bad chunk or a bad stream is logged with its situation and never stops the service.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ class ActionsNode:
 
     def _add(self, msg: JointSamples) -> None:
         try:
-            status = self.assembler.add(msg.situation, msg.t, msg.channels, msg.subaction, msg.end,
+            status = self.assembler.add(msg.situation, msg.seq, msg.t, msg.channels, msg.subaction, msg.end,
                                         time.monotonic())
         except ValueError as exc:
             self.log.error("situation %s: chunk dropped: %s", msg.situation, exc)
@@ -76,7 +76,7 @@ class ActionsNode:
             self.log.exception("situation %s: chunk failed", msg.situation)
             return
         if status != "added":
-            self.log.debug("situation %s: %s chunk ignored", msg.situation, status)
+            self.log.debug("situation %s: %s chunk seq %d ignored", msg.situation, status, msg.seq)
         self._poll()
 
     def _poll(self) -> None:
