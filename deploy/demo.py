@@ -19,7 +19,6 @@ import argparse
 import json
 import logging
 import math
-import signal
 import sys
 import threading
 import time
@@ -32,6 +31,7 @@ import zenoh
 from common.keys import Keys
 from common.delivery import declare_publisher
 from common.messages import Interpretation, Mappings, PerceptClusters, decode, encode
+from common.runtime import configure_logging, stop_on_signals
 from common.wire import ContractError, unpackb
 from common.zenoh_config import DEFAULT_ENDPOINT
 
@@ -254,7 +254,7 @@ def interpret(session: zenoh.Session, keys: Keys, text: str, timeout: float = 10
 def evaluate(session: zenoh.Session, keys: Keys, scenario, report: DriveReport, mappings: dict) -> dict:
     """Word -> percept -> true concept, correct/false mappings and accuracy (learned and tested on
     the situations played), with the experiment's own scoring (:mod:`experiments.paper`)."""
-    from experiments.paper import TestScore, majority_concepts, score_mappings
+    from experiments.paper import HeldOutScore, majority_concepts, score_mappings
 
     played = [scenario[int(sid.rsplit("-", 1)[1])] for sid in report.situations]
     truth = {s.situation: s.truth for s in played}
@@ -265,7 +265,7 @@ def evaluate(session: zenoh.Session, keys: Keys, scenario, report: DriveReport, 
         for unit, concept in zip(s.units, s.concepts):
             lexicon.setdefault(unit, concept)
     correct, false = score_mappings(mappings, majority, lexicon)
-    score = TestScore()
+    score = HeldOutScore()
     for s in played:
         score.add(s.units, s.concepts, interpret(session, keys, s.text)["grounded"], majority)
     curve = []
@@ -336,28 +336,31 @@ def print_report(result: dict, figures: list[Path], summary: Path) -> None:
 # -- the command -------------------------------------------------------------------------------------
 
 def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--situations", type=int, default=125, metavar="N", help="situations to play (default all 125)")
-    parser.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
+    parser.add_argument("--situations", type=int, default=125, metavar="N", help="situations to play (125: all)")
+    parser.add_argument("--seed", type=int, default=0, help="scenario seed")
     parser.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
-                        help=f"the embedded router's endpoint (default {DEFAULT_ENDPOINT})")
-    parser.add_argument("--out", default="demo-out", metavar="DIR", help="figures, demo.json, logs (default ./demo-out)")
+                        help="the embedded router's endpoint")
+    parser.add_argument("--out", default="demo-out", metavar="DIR", help="figures, demo.json, logs")
     parser.add_argument("--timeout", type=float, default=30.0, metavar="S",
-                        help="seconds before a situation not yet learned is published again (default 30)")
+                        help="seconds before a situation not yet learned is published again")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON document")
-    parser.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    parser.add_argument("--log-level", default="WARNING", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                        help="least severe log lines written")
+    view = parser.add_mutually_exclusive_group()
+    view.add_argument("--view", action="store_true",
+                      help="watch it learn in Rerun's viewer (spawned; needs groundling[view])")
+    view.add_argument("--view-save", default=None, metavar="FILE.rrd",
+                      help="record what the view shows to a Rerun file instead (no display)")
 
 
 def run(name: str, args: argparse.Namespace) -> int:
-    logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
-                        format="%(asctime)s demo %(levelname)s %(message)s")
+    configure_logging("demo", args.log_level)
     from services.simulator.scenario import Scenario
 
     from deploy.launcher import Stack
 
     out = Path(args.out)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, _f: stop.set())
+    stop = stop_on_signals()
     scenario = Scenario(args.seed)
     n = max(1, min(args.situations, len(scenario)))
     say = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))
@@ -375,6 +378,22 @@ def run(name: str, args: argparse.Namespace) -> int:
     try:
         with zenoh.open(stack.client_config()) as session:
             keys = stack.keys
+            view_subs, recording = [], None
+            if args.view or args.view_save:
+                from deploy.view import StackView, Truth, open_recording, subscribe
+
+                try:
+                    recording = open_recording(save=args.view_save)
+                except RuntimeError as exc:
+                    print(f"groundling demo: {exc}", file=sys.stderr)
+                    return 1
+                played = [scenario[i] for i in range(n)]
+                lexicon: dict[str, str] = {}
+                for s in played:
+                    for unit, concept in zip(s.units, s.concepts):
+                        lexicon.setdefault(unit, concept)
+                truth = Truth({s.situation: s.truth for s in played}, lexicon)
+                view_subs = subscribe(session, keys, StackView(recording, truth=truth))
             driver = ScenarioDriver(session, keys, scenario, timeout=args.timeout)
             t0 = time.monotonic()
 
@@ -392,6 +411,11 @@ def run(name: str, args: argparse.Namespace) -> int:
                 return 130
             mappings = query_mappings(session, keys)
             result = evaluate(session, keys, scenario, report, mappings)
+            if recording is not None:
+                time.sleep(1.0)  # the last situation's update reaches the view too
+                for sub in view_subs:
+                    sub.undeclare()
+                recording.flush()
     finally:
         stack.stop()
     result["restarts"] = {k: v for k, v in stack.restarts.items() if v}

@@ -36,14 +36,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = service_parser("actions", "Joint streams to the paper's 6x5 action features (Roesler 2020).")
     parser.add_argument("--quiet-time", type=float, default=5.0, metavar="S",
                         help="close an incomplete stream (no end chunk, or a chunk before it missing) after S seconds "
-                             "without chunks, with a warning (default 5)")
+                             "without chunks, with a warning")
     parser.add_argument("--channel-map", default=None, metavar="FILE|NAME",
                         help="JSON map from the robot's joint names to the contract's channels, or a built-in "
-                             "name ('hsr'); default: the stream already uses the contract's names")
+                             "name ('hsr'); when not given, the stream uses the contract's names")
     parser.add_argument("--ignore-marks", action="store_true",
                         help="always split subactions automatically, even when the stream carries marks")
     parser.add_argument("--max-nan-fraction", type=float, default=0.2, metavar="F",
-                        help="refuse an action when a channel has more than this fraction of NaN samples (default 0.2)")
+                        help="refuse an action when a channel has more than this fraction of NaN samples")
     args = parser.parse_args(argv)
     try:
         build_pipeline(args)
