@@ -194,3 +194,52 @@ def test_without_a_usable_snapshot_ids_still_continue(sits, uninterrupted, tmp_p
         fresh = [p for p in r.percepts if int(p.split(":")[1]) >= before[p.split(":")[0]]]
         used = {p for ps in published.values() for p in ps}
         assert not (set(fresh) & used)
+
+
+def test_batches_are_logged_as_batches_and_replayed_as_batches(sits, tmp_path):
+    """Situations that queued up are clustered in one run; a restart replays the same runs, so it
+    continues exactly, and a batch's results carry one revision per situation."""
+    rng = np.random.default_rng(11)
+    cuts = np.cumsum(rng.integers(1, 5, N))
+    batches = [sits[a:b] for a, b in zip(np.r_[0, cuts], cuts) if a < N]
+    batches[-1] = sits[sum(len(b) for b in batches[:-1]):]
+
+    def run(eng, state, batch):
+        part = [(s[0], eng.prepare(*s)) for s in batch]
+        state.append_many(part)
+        results = eng.commit_many(part)
+        state.save(eng)
+        state.flush()
+        return [output(r) for r in results]
+
+    eng, state = engine(), ClusteringState(tmp_path / "live", checkpoint_every=CHECKPOINT)
+    reference, copies = [], []
+    for k, batch in enumerate(batches):
+        reference.append(run(eng, state, batch))
+        shutil.copytree(tmp_path / "live", tmp_path / f"after{k}")
+    state.close()
+    flat = [o for outs in reference for o in outs]
+    assert [o[1] for o in flat] == list(range(1, N + 1))  # one revision per situation
+    names = {o[0] for o in flat}
+    for outs, batch in zip(reference, batches):
+        assert not set(outs[-1][3]) & {s[0] for s in batch}  # the batch's own are not relabels
+        assert all(o[3] == {} for o in outs[:-1])
+    assert names == {s[0] for s in sits}
+    for k in range(0, len(batches) - 1, 3):
+        shutil.copytree(tmp_path / f"after{k}", tmp_path / f"restored{k}")
+        eng2, state2 = engine(), ClusteringState(tmp_path / f"restored{k}", checkpoint_every=CHECKPOINT)
+        assert state2.load(eng2) == sum(len(b) for b in batches[:k + 1]) and state2.unpublished == []
+        rest = [run(eng2, state2, b) for b in batches[k + 1:k + 4]]
+        assert rest == reference[k + 1:k + 4], f"restored after batch {k}"
+        state2.close()
+    # Killed after a batch was logged, before its results went out: the restart hands back all of them.
+    k = len(batches) // 2
+    d = tmp_path / "mid"
+    shutil.copytree(tmp_path / f"after{k}", d)
+    eng3, state3 = engine(), ClusteringState(d, checkpoint_every=CHECKPOINT)
+    state3.load(eng3)
+    state3.append_many([(s[0], eng3.prepare(*s)) for s in batches[k + 1]])
+    state3.close()
+    eng4, state4 = engine(), ClusteringState(d, checkpoint_every=CHECKPOINT)
+    assert state4.load(eng4) == sum(len(b) for b in batches[:k + 2])
+    assert [output(r) for r in state4.unpublished] == reference[k + 1]

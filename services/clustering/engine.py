@@ -229,6 +229,26 @@ class ClusteringEngine:
         self._store(situation, shapes, colors, action)
         return self.run(situation)
 
+    def commit_many(self, batch: list) -> list[ClusterResult]:
+        """Store several situations, ``[(situation, (shapes, colors, action)), ...]`` from
+        :meth:`prepare`, and recluster once: the situations that arrived together.
+
+        One situation is exactly :meth:`commit`. For ``k`` the revision still grows by one per
+        situation: result ``i`` has revision ``r + i`` and the percepts of the one run; the earlier
+        situations that run relabeled are in the last result's ``relabeled``.
+        """
+        if len(batch) == 1:
+            (situation, arrays), = batch
+            return [self.commit(situation, *arrays)]
+        for situation, (shapes, colors, action) in batch:
+            self._store(situation, shapes, colors, action)
+        names = [situation for situation, _ in batch]
+        last = self.run(names[-1], also=names[:-1])
+        first = self.revision - 1
+        self.revision += len(batch) - 1
+        out = [ClusterResult(name, first + i + 1, self.percepts(name), {}) for i, name in enumerate(names[:-1])]
+        return out + [ClusterResult(last.situation, self.revision, last.percepts, last.relabeled)]
+
     # -- restart -----------------------------------------------------------------------------
     def restore_situation(self, situation: str, shapes, colors, action) -> None:
         """Store a logged situation without clustering (restart; see :mod:`.state`)."""
@@ -310,8 +330,9 @@ class ClusteringEngine:
         self._index[situation] = s
         return rec
 
-    def run(self, situation: str) -> ClusterResult:
-        """Recluster every modality and build the result for ``situation``."""
+    def run(self, situation: str, also: list[str] = ()) -> ClusterResult:
+        """Recluster every modality and build the result for ``situation`` (``also``: the other
+        situations of its batch, new too, so never listed as relabeled)."""
         touched: set[int] = set()
         for m in MODALITIES:
             changed = self.modalities[m].update()
@@ -321,6 +342,7 @@ class ClusteringEngine:
         self.revision += 1
         current = self._index[situation]
         touched.discard(current)
+        touched.difference_update(self._index[name] for name in also)
         relabeled = {self.situations[s].name: self.percepts_of(s) for s in sorted(touched)}
         return ClusterResult(situation, self.revision, self.percepts_of(current), relabeled)
 

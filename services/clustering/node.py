@@ -63,12 +63,17 @@ class ClusteringNode:
         Per-modality settings (:func:`~services.clustering.engine.default_configs`).
     namespaces : common.namespaces.Namespaces, optional
         Serve these robots' namespaces, pooled (``keys`` is then unused); None: ``keys`` alone.
+    max_batch : int
+        Situations that queued up while the worker was busy are clustered together, this many
+        at most in one run (:meth:`ClusteringEngine.commit_many`); 1 clusters each on its own.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, log: logging.Logger, state_dir=None,
                  wait: float = 5.0, configs=None, repeat_percepts: bool = False,
-                 max_pending_bytes: int = 64 * 1024 * 1024, namespaces: fleet.Namespaces | None = None):
+                 max_pending_bytes: int = 64 * 1024 * 1024, namespaces: fleet.Namespaces | None = None,
+                 max_batch: int = 16):
         self.log = log
+        self.max_batch = max(1, int(max_batch))
         self.namespaces = namespaces
         self.repeat_percepts = repeat_percepts
         self.engine = ClusteringEngine(configs)
@@ -199,8 +204,8 @@ class ClusteringNode:
             self.log.debug("situation %s already clustered; %s message ignored", sit, kind)
 
     def _cluster(self, ready: list) -> None:
-        """Cluster the situations that are ready, in order: one fsync logs them all, then each is
-        committed and published exactly as if it had come alone."""
+        """Cluster the situations that are ready, in order, up to ``max_batch`` in one run (the
+        situations that queued up while the worker was busy), each batch logged with one fsync."""
         batch = []
         for situation, pending in ready:
             if not pending.complete:
@@ -213,20 +218,23 @@ class ClusteringNode:
                 self.log.debug("situation %s already clustered", situation)
             except ValueError as exc:
                 self.log.error("skipping situation %s: %s", situation, exc)
-        if not batch:
-            return
-        if self.state is not None:
-            self.state.append_many(batch)
-        for situation, (shapes, colors, action) in batch:
+        for lo in range(0, len(batch), self.max_batch):
+            part = batch[lo:lo + self.max_batch]
             t0 = time.perf_counter()
-            result = self.engine.commit(situation, shapes, colors, action)
-            self._publish(result)
-            self.log.info("situation %s -> %s (revision %d, %d relabeled, %.1f ms)", situation, result.percepts,
-                          result.revision, len(result.relabeled), (time.perf_counter() - t0) * 1e3)
-        if self.state is not None:
-            # After the puts: a kill in between makes the restart publish them again (a harmless
-            # repeat), never not at all.
-            self.state.save(self.engine)
+            if self.state is not None:
+                self.state.append_many(part)
+            results = self.engine.commit_many(part)
+            for result in results:
+                self._publish(result)
+            ms = (time.perf_counter() - t0) * 1e3
+            for result in results:
+                self.log.info("situation %s -> %s (revision %d, %d relabeled, %.1f ms%s)", result.situation,
+                              result.percepts, result.revision, len(result.relabeled), ms,
+                              f", one run for {len(part)}" if len(part) > 1 else "")
+            if self.state is not None:
+                # After the puts: a kill in between makes the restart publish them again (a harmless
+                # repeat), never not at all.
+                self.state.save(self.engine)
 
     def _publish(self, result) -> None:
         self._put(result.situation, result.revision, result.percepts, result.relabeled)
@@ -259,6 +267,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="seconds a situation's objects or action wait for the other half")
     parser.add_argument("--max-pending-mb", type=float, default=64.0, metavar="MB",
                         help="MiB of features half-joined situations may hold; the oldest is dropped beyond")
+    parser.add_argument("--max-batch", type=int, default=16, metavar="N",
+                        help="situations that queued up while the worker was busy are clustered together, "
+                             "at most N in one run (1: each on its own, as the paper re-clusters after each)")
     parser.add_argument("--repeat-percepts", action="store_true",
                         help="answer a repeat of a clustered situation by publishing its current percepts "
                              "again (lets a restarted grounding catch up; the deployments turn it on)")
@@ -288,4 +299,4 @@ def start(session: zenoh.Session, keys: Keys, args: argparse.Namespace, log: log
                           configs=default_configs(**overrides),
                           repeat_percepts=getattr(args, "repeat_percepts", False),
                           max_pending_bytes=int(getattr(args, "max_pending_mb", 64.0) * 2**20),
-                          namespaces=fleet.from_args(args))
+                          namespaces=fleet.from_args(args), max_batch=getattr(args, "max_batch", 16))

@@ -174,12 +174,15 @@ class ClusteringState:
         self.append_many([(situation, (shapes, colors, action))])
 
     def append_many(self, situations: list) -> None:
-        """Log ``[(situation, (shapes, colors, action)), ...]`` with one flush and fsync."""
+        """Log ``[(situation, (shapes, colors, action)), ...]``, to be clustered together
+        (:meth:`ClusteringEngine.commit_many`), with one flush and fsync."""
         if self._log is None:
             self._log = open(self.dir / LOG_NAME, "ab")
-        for situation, (shapes, colors, action) in situations:
+        for i, (situation, (shapes, colors, action)) in enumerate(situations):
             rec = {"situation": situation, "shapes": _pack(shapes), "colors": _pack(colors),
                    "action": _pack(action)}
+            if i == 0 and len(situations) > 1:
+                rec["batch"] = len(situations)  # clustered together: the replay does the same
             self._log.write(msgpack.packb(rec, use_bin_type=True))
         self._log.flush()
         os.fsync(self._log.fileno())
@@ -227,8 +230,26 @@ class ClusteringState:
         self._log = self._published = None
 
     # -- reading -----------------------------------------------------------------------------
+    def batches(self):
+        """Yield the logged situations as they were clustered: lists of ``(situation, (shapes,
+        colors, action))``, one list per run (a batch torn by a crash is a shorter one)."""
+        group, size = [], 1
+        for situation, shapes, colors, action, batch in self._records():
+            if not group:
+                size = batch
+            group.append((situation, (*_stored_arrays(shapes, colors), action)))
+            if len(group) >= size:
+                yield group
+                group = []
+        if group:
+            yield group
+
     def records(self):
         """Yield ``(situation, shapes, colors, action)`` of every complete logged record."""
+        for situation, shapes, colors, action, _ in self._records():
+            yield situation, shapes, colors, action
+
+    def _records(self):
         path = self.dir / LOG_NAME
         if not path.exists():
             return
@@ -237,7 +258,8 @@ class ClusteringState:
             good = 0
             try:
                 for rec in unpacker:
-                    yield rec["situation"], _unpack(rec["shapes"]), _unpack(rec["colors"]), _unpack(rec["action"])
+                    yield (rec["situation"], _unpack(rec["shapes"]), _unpack(rec["colors"]), _unpack(rec["action"]),
+                           int(rec.get("batch", 1)))
                     good = unpacker.tell()
             except (msgpack.exceptions.ExtraData, msgpack.exceptions.UnpackException, ValueError, KeyError) as exc:
                 log.warning("dropping a torn record at byte %d of %s: %s", good, path, exc)
@@ -264,21 +286,21 @@ class ClusteringState:
         at = snap["situations"] if snap is not None else 0  # where the snapshot goes on
         restored = snap is None
         n = 0
-        for situation, shapes, colors, action in self.records():
+        for batch in self.batches():
             if replay and not restored and n == at:
                 restored = replay = self._restore(engine, snap)
                 if restored and n == covered and not self._check(engine, saved):
                     engine.restore_ids(**_saved_ids(saved, published))
             if replay and restored:
-                result = engine.commit(situation, *_stored_arrays(shapes, colors), action)
-                n += 1
+                results = engine.commit_many(batch)
+                n += len(batch)
                 if n == covered and not self._check(engine, saved):
                     engine.restore_ids(**_saved_ids(saved, published))
-                if n > done:
-                    self.unpublished.append(result)
+                self.unpublished += results[len(results) - max(0, n - done):]
             else:
-                engine.restore_situation(situation, shapes, colors, action)
-                n += 1
+                for situation, (shapes, colors, action) in batch:
+                    engine.restore_situation(situation, shapes, colors, action)
+                n += len(batch)
         if replay and not restored:
             restored = replay = n == at and self._restore(engine, snap)
             if n != at:
