@@ -22,10 +22,25 @@ the linearity ``(l1 - l2) / l1`` of the neighbourhood's covariance eigenvalues `
 (Demantké et al. 2011) is above ``THIN_LINEARITY``. The height counts every point (a bottle's neck
 is thin too, and its top is the bottle's height). An object that is mostly thin (a pen) keeps all
 its points.
+
+Not every thin part is an appendage. A toy car seen end-on shows its far end, hidden behind the
+cabin, only as a narrow strip along the body's side: thin, but the body's own edge. Which thin
+parts count (:func:`footprint_mask`): the **body** is the surface (not thin) in pieces of at least
+``BODY_PIECE`` of the largest piece, connected within ``LINK``; everything else falls into
+**appendages** (connected within ``LINK``), and an appendage counts when it touches the body and
+is a straight edge of it: it runs along the body's outline (the body reaches at most ``ON_OUTLINE``
+past the appendage's line, seen from above) and lies at one height (within ``LEVEL``). A mug's
+handle is a ring in a vertical plane: it rises and falls by several centimetres, and it sticks out
+of the side of a round body, so that the body lies on both sides of its line; the piece of the ring
+that looks like a surface (its outer arc, seen from above a small curved patch) hangs on the thin
+tube, not on the body, and goes with it. The car's strip is the horizontal top edge of its body's
+side, on the outline of the body it continues.
 """
 from __future__ import annotations
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
 ORIENTATION_STEP = np.deg2rad(0.25)
@@ -47,6 +62,28 @@ the same answer (measured: the same 25 mug sizes within 0.3 cm as with every poi
 
 MOSTLY_THIN = 0.5
 """An object with more than this share of its points in thin parts keeps them all."""
+
+LINK = 0.016
+"""Metres: voxels closer than this (two voxels) are connected, for the body's pieces and the
+appendages. Wider than the point spacing of a top face seen at a grazing angle (about 1 cm at the
+simulator's ranges), narrower than the gap a mug's tube spans between its wall and the outer arc
+of its ring (3-5 cm)."""
+
+BODY_PIECE = 0.2
+"""A surface piece with fewer voxels than this share of the largest piece is no part of the body:
+it hangs on thin parts (the outer arc of a mug's handle: 2-10 % of the mug), or is an isolated
+voxel; it is judged as (part of) an appendage."""
+
+ON_OUTLINE = 0.008
+"""Metres (one voxel): how far the body may reach past an appendage's line for the appendage to
+be on the body's outline."""
+
+LEVEL = 0.016
+"""Metres (two voxels): the height range (5-95 % quantiles) of an appendage that lies at one
+height, an edge of a box; the visible part of a mug's handle ring spans up to 6 cm."""
+
+MIN_APPENDAGE = 3
+"""Voxels: a smaller appendage has no direction to judge; it does not count."""
 
 
 def plane_basis(normal: np.ndarray) -> np.ndarray:
@@ -126,6 +163,12 @@ def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: f
     p = np.asarray(points, dtype=np.float64)
     if len(p) < 3:
         return np.zeros(len(p), dtype=bool)
+    centroid, voxel_of = _voxel_centroids(p, voxel)
+    return _thin_voxels(centroid, radius, linearity)[voxel_of]
+
+
+def _voxel_centroids(p: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """Centroids (3, m) of the occupied voxels of ``p`` (n, 3) and each point's voxel (n,)."""
     cell = np.floor((p - p.min(axis=0)) / voxel).astype(np.int64)
     dims = cell.max(axis=0) + 1
     # One integer per voxel: a 1-D unique is many times faster than np.unique(axis=0).
@@ -134,10 +177,78 @@ def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: f
     voxel_of = voxel_of.ravel()
     m = len(count)
     centroid = np.stack([np.bincount(voxel_of, weights=p[:, k], minlength=m) for k in range(3)])
-    centroid /= count
+    return centroid / count, voxel_of
+
+
+def _thin_voxels(centroid: np.ndarray, radius: float, linearity: float) -> np.ndarray:
+    """Which voxel centroids (3, m) have a line for a ``radius`` neighbourhood, shape (m,)."""
     l2, l1 = _neighbourhood_eigenvalues(centroid, radius)
-    line = (l1 - l2) > linearity * np.maximum(l1, 1e-18)
-    return line[voxel_of]
+    return (l1 - l2) > linearity * np.maximum(l1, 1e-18)
+
+
+def _components(xyz: np.ndarray, link: float) -> np.ndarray:
+    """Connected-component label (m,) of points ``xyz`` (m, 3) joined when closer than ``link``."""
+    pairs = cKDTree(xyz).query_pairs(link, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(xyz), len(xyz)))
+    return connected_components(graph, directed=False)[1]
+
+
+def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, body_piece: float = BODY_PIECE,
+                   on_outline: float = ON_OUTLINE, level: float = LEVEL) -> np.ndarray:
+    """Which points count in the object's footprint: its body and the thin edges along it, no handles.
+
+    Parameters
+    ----------
+    points : ndarray of shape (n, 3), metres
+    plane : ndarray of shape (4,)
+        The table ``[a, b, c, d]``, unit normal pointing up.
+    link : float
+        Metres, voxels closer than this are connected.
+    body_piece : float
+        Surface pieces smaller than this share of the largest are not the body.
+    on_outline : float
+        Metres, how far the body may reach past an appendage's line (seen from above) for the
+        appendage to run along the body's outline.
+    level : float
+        Metres, the largest height range of an appendage that counts.
+
+    Returns
+    -------
+    counts : ndarray of bool, shape (n,)
+        All True when the object has no thin part, or is more than ``MOSTLY_THIN`` thin.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if len(p) < 3:
+        return np.ones(len(p), dtype=bool)
+    centroid, voxel_of = _voxel_centroids(p, THIN_VOXEL)
+    thin = _thin_voxels(centroid, THIN_RADIUS, THIN_LINEARITY)
+    if not thin.any() or np.mean(thin[voxel_of]) > MOSTLY_THIN:
+        return np.ones(len(p), dtype=bool)
+    xyz = centroid.T
+    surface = np.flatnonzero(~thin)
+    piece = _components(xyz[surface], link)
+    piece_size = np.bincount(piece)
+    counts = np.zeros(len(xyz), dtype=bool)
+    counts[surface[(piece_size >= body_piece * piece_size.max())[piece]]] = True
+    xy = xyz @ plane_basis(np.asarray(plane[:3], dtype=np.float64)).T
+    height = xyz @ np.asarray(plane[:3], dtype=np.float64)
+    body_xy, body = xy[counts], cKDTree(xyz[counts])
+    rest = np.flatnonzero(~counts)
+    appendage = _components(xyz[rest], link)
+    for k in range(appendage.max() + 1):
+        members = rest[appendage == k]
+        if len(members) < MIN_APPENDAGE:
+            continue
+        q = xy[members] - xy[members].mean(axis=0)
+        along = np.linalg.svd(q, full_matrices=False)[2][0]
+        across = (body_xy - xy[members].mean(axis=0)) @ np.array([-along[1], along[0]])
+        # How far the body reaches past the appendage's line on its lesser side (robust to a
+        # stray point): about 0 for an edge of the outline, the body's half-width for a handle.
+        reach = min(np.quantile(across, 0.98), -np.quantile(across, 0.02))
+        rise = np.quantile(height[members], 0.95) - np.quantile(height[members], 0.05)
+        if reach <= on_outline and rise <= level and body.query(xyz[members], distance_upper_bound=link)[0].min() <= link:
+            counts[members] = True
+    return counts[voxel_of]
 
 
 def _neighbourhood_eigenvalues(xyz: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
@@ -186,13 +297,14 @@ def table_size(points: np.ndarray, plane: np.ndarray, ignore_thin_parts: bool = 
     plane : ndarray of shape (4,)
         The table ``[a, b, c, d]``, unit normal pointing up (to the sensor's side).
     ignore_thin_parts : bool
-        Measure the horizontal sides without the points of thin parts (:func:`thin_part_mask`).
+        Measure the horizontal sides on the footprint only (:func:`footprint_mask`): without
+        handles and other thin appendages, with the thin edges along the body.
 
     Returns
     -------
     size : ndarray of float64, shape (3,), metres
         ``[long, short, height]``: the horizontal sides of the minimum-area rectangle around the
-        points seen from above (long >= short), without thin parts, and the highest point above
+        points seen from above (long >= short), without thin appendages, and the highest point above
         the table.
     """
     p = np.asarray(points, dtype=np.float64)
@@ -201,8 +313,6 @@ def table_size(points: np.ndarray, plane: np.ndarray, ignore_thin_parts: bool = 
     plane = np.asarray(plane, dtype=np.float64)
     height = float(np.max(p @ plane[:3] + plane[3]))
     if ignore_thin_parts:
-        body = ~thin_part_mask(p)
-        if body.mean() >= 1.0 - MOSTLY_THIN:
-            p = p[body]
+        p = p[footprint_mask(p, plane)]
     long, short = min_area_rectangle(p @ plane_basis(plane[:3]).T)
     return np.array([long, short, max(height, 0.0)])
