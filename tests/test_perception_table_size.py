@@ -100,3 +100,67 @@ def test_a_mug_handle_does_not_count_in_the_sides_but_a_thin_object_keeps_its_le
     pen = o3d.geometry.TriangleMesh.create_cylinder(0.004, 0.14, 20, 20)
     pen.rotate(pen.get_rotation_matrix_from_xyz((0.0, np.pi / 2, 0.0)), center=(0, 0, 0)).translate((0, 0, 0.004))
     assert table_size(_visible_surface(pen, camera, 5000), plane)[0] == pytest.approx(0.14, abs=5e-3)
+
+
+def _perceived(seed: int, index: int):
+    """The extent (with and without the footprint rule) of the largest object of a simulated frame."""
+    from common.messages import PointCloud, decode, encode
+    from experiments.paper import perceive
+    from services.perception.pipeline import PerceptionPipeline
+    from services.simulator.scenario import Scenario
+
+    sit = Scenario(seed)[index]
+    pipeline = PerceptionPipeline()
+    frame = sit.frame()
+    cloud = decode(PointCloud, encode(sit.cloud_message(frame)))
+    result = pipeline.process(cloud.points, cloud.colors, cloud.width, cloud.height, cloud.viewpoint)
+    obj = max(result.objects, key=lambda o: o.n_points)
+    s = pipeline.config.segmentation.stride
+    # The size is measured on the object's grid points (as the pipeline does).
+    grid = np.zeros((cloud.height, cloud.width), dtype=bool)
+    grid[::s, ::s] = True
+    points = cloud.points[obj.indices[grid.ravel()[obj.indices]]]
+    assert perceive(PerceptionPipeline(), sit, frame)[0][2] == pytest.approx(obj.extent, abs=1e-6)
+    return sit.shape, obj.extent, table_size(points, result.plane, ignore_thin_parts=False)
+
+
+@pytest.mark.parametrize("seed, index", [(0, 94), (3, 90)])
+def test_a_toy_car_seen_end_on_keeps_the_strip_of_its_far_end(seed, index) -> None:
+    # The car's far end, hidden behind the cabin, shows as a narrow strip along the body's side:
+    # thin, but an edge of the body. Dropped as a thin part, the car measured 14.4 and 11.4 cm.
+    shape, extent, with_all = _perceived(seed, index)
+    assert shape == "toy car"
+    assert with_all[0] > 0.17
+    assert extent[0] == pytest.approx(0.18, abs=0.006), extent
+
+
+@pytest.mark.parametrize("seed, index", [(1, 116), (2, 109)])
+def test_a_simulated_mugs_handle_is_dropped_with_the_outer_arc_of_its_ring(seed, index) -> None:
+    # The outer arc of the handle's ring, seen from above, is a small curved patch, no line; it
+    # hangs on the thin tube, not on the mug, and goes with it (kept, the mugs measured 11.3 and
+    # 10.9 cm).
+    shape, extent, with_all = _perceived(seed, index)
+    assert shape == "cup"
+    assert with_all[0] > 0.11
+    assert extent[0] == pytest.approx(0.082, abs=0.006), extent
+
+
+def test_an_edge_along_the_body_counts_but_a_rising_appendage_does_not() -> None:
+    # A box's top (10 x 8 cm, 6 cm high) with a 1 cm strip continuing one long side by 6 cm at the
+    # top's height; and the same box with a ring handle in a vertical plane on a short side.
+    from services.perception.table_size import footprint_mask
+
+    rng = np.random.default_rng(3)
+    plane = np.array([0.0, 0.0, 1.0, 0.0])
+    top = np.c_[rng.uniform(0, 0.10, 3000), rng.uniform(0, 0.08, 3000), np.full(3000, 0.06)]
+    strip = np.c_[rng.uniform(0.10, 0.16, 300), rng.uniform(0.0, 0.006, 300), np.full(300, 0.06)]
+    p = np.vstack([top, strip])
+    assert table_size(p, plane)[0] == pytest.approx(0.16, abs=3e-3)
+    t = rng.uniform(-np.pi / 2, np.pi / 2, 600)
+    ring = np.c_[0.10 + 0.03 * np.cos(t), np.full(600, 0.04) + rng.normal(0, 0.002, 600), 0.03 + 0.03 * np.sin(t)]
+    q = np.vstack([top, ring])
+    counts = footprint_mask(q, plane)
+    # The handle's root, where it meets the top, is surface and stays (about 1 cm); the ring does not.
+    assert not counts[len(top):][ring[:, 0] > 0.115].any()
+    assert table_size(q, plane, ignore_thin_parts=False)[0] > 0.125
+    assert 0.10 <= table_size(q, plane)[0] < 0.115
