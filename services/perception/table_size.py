@@ -232,21 +232,28 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     counts[surface[(piece_size >= body_piece * piece_size.max())[piece]]] = True
     xy = xyz @ plane_basis(np.asarray(plane[:3], dtype=np.float64)).T
     height = xyz @ np.asarray(plane[:3], dtype=np.float64)
-    body_xy, body = xy[counts], cKDTree(xyz[counts])
+    body_index = np.flatnonzero(counts)
+    body_xy, body = xy[body_index], None
     rest = np.flatnonzero(~counts)
     appendage = _components(xyz[rest], link)
-    for k in range(appendage.max() + 1):
-        members = rest[appendage == k]
+    order = np.argsort(appendage, kind="stable")
+    bounds = np.flatnonzero(np.diff(appendage[order])) + 1
+    for members in np.split(rest[order], bounds):
         if len(members) < MIN_APPENDAGE:
             continue
-        q = xy[members] - xy[members].mean(axis=0)
-        along = np.linalg.svd(q, full_matrices=False)[2][0]
-        across = (body_xy - xy[members].mean(axis=0)) @ np.array([-along[1], along[0]])
+        # Cheapest test first: a handle rises and falls, an edge of a box does not.
+        low, high = np.quantile(height[members], [0.05, 0.95])
+        if high - low > level:
+            continue
+        centre = xy[members].mean(axis=0)
+        along = np.linalg.svd(xy[members] - centre, full_matrices=False)[2][0]
         # How far the body reaches past the appendage's line on its lesser side (robust to a
         # stray point): about 0 for an edge of the outline, the body's half-width for a handle.
-        reach = min(np.quantile(across, 0.98), -np.quantile(across, 0.02))
-        rise = np.quantile(height[members], 0.95) - np.quantile(height[members], 0.05)
-        if reach <= on_outline and rise <= level and body.query(xyz[members], distance_upper_bound=link)[0].min() <= link:
+        low, high = np.quantile((body_xy - centre) @ np.array([-along[1], along[0]]), [0.02, 0.98])
+        if min(high, -low) > on_outline:
+            continue
+        body = cKDTree(xyz[body_index]) if body is None else body
+        if body.query(xyz[members], distance_upper_bound=link)[0].min() <= link:
             counts[members] = True
     return counts[voxel_of]
 
