@@ -74,8 +74,9 @@ def encode(msg: Any, msgtype: str, distro: str = "jazzy") -> bytes:
 
 
 def stamp_seconds(header: Any) -> float:
-    """A ``std_msgs/Header``'s stamp in seconds (float)."""
-    return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
+    """A ``std_msgs/Header``'s stamp in seconds (float), computed as ``ns * 1e-9`` like a bag's
+    receive times, so that a stamp and a bag time of the same nanosecond compare equal."""
+    return (int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)) * 1e-9
 
 
 def _check_type(msg: Any, expected: str | tuple[str, ...]) -> None:

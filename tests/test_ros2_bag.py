@@ -1,0 +1,132 @@
+"""The simulated scenario written as a rosbag2 and replayed: the same situations come out."""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from common.keys import Keys
+from common.messages import JointSamples, PointCloud, Utterance, decode
+from services.ros2.bags import cut_bag
+from services.ros2.situations import SituationCutter
+from services.ros2.topics import HSR_TOPICS, TopicMap
+from services.simulator import bag as simbag
+from services.simulator.scenario import Scenario
+from tests.conftest import REPO, wait_for
+
+N = 3
+LOG = logging.getLogger("test")
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("bag") / "scenario.mcap"
+    counts = simbag.write_bag(path, Scenario(0), 0, N, t0=1.8e9)
+    assert counts["utterance"] == N and counts["cloud"] == N and path.is_file()
+    return path
+
+
+def _cut(path, topics=None):
+    topics = topics or TopicMap()
+    return [s for _, s in cut_bag(path, topics, SituationCutter("hsr1", None, topics.joint_map, LOG), LOG)]
+
+
+def _check_against_the_simulator(sits):
+    scenario = Scenario(0)
+    assert len(sits) == N
+    for k, s in enumerate(sits):
+        sim = scenario[k]
+        assert s.utterance.text == sim.text and s.situation.startswith("hsr1-")
+        frame = sim.frame()
+        np.testing.assert_array_equal(s.cloud.points, frame.points)
+        np.testing.assert_array_equal(s.cloud.colors, frame.colors)
+        assert (s.cloud.width, s.cloud.height) == (frame.width, frame.height)
+        traj = sim.trajectory
+        t_bag = traj.t - traj.t[0] + (s.cloud.stamp - 0.2) + 0.5  # where the writer put the trajectory
+        t = np.concatenate([c.t for c in s.joints])
+        inside = t <= t_bag[-1] + 1e-6
+        idx = np.searchsorted(t_bag, t[inside] - 1e-6)
+        np.testing.assert_allclose(t[inside], t_bag[idx], atol=1e-6)
+        # the cut covers the trajectory's motion, from before its first stroke to after its last
+        assert t[0] < traj.motion[0, 0] - traj.t[0] + t_bag[0] and t[-1] > traj.motion[-1, 1] - traj.t[0] + t_bag[0]
+        for c in ("torso_lift", "arm_flex", "wrist_roll", "base_velocity", "gripper_closing"):
+            got = np.concatenate([x.channels[c] for x in s.joints])[inside]
+            np.testing.assert_allclose(got, traj.channels[c][idx], rtol=0, atol=1e-6, err_msg=c)
+        assert [x.end for x in s.joints][-1] and not any(x.end for x in s.joints[:-1])
+
+
+def test_a_written_bag_replays_to_the_simulators_situations(recording):
+    _check_against_the_simulator(_cut(recording))
+
+
+def test_the_rosbag2_directory_form_and_humble(tmp_path):
+    path = tmp_path / "scenario"
+    simbag.write_bag(path, Scenario(0), 0, N, t0=1.8e9, distro="humble")
+    assert (path / "metadata.yaml").is_file() and (path / "scenario.mcap").is_file()
+    _check_against_the_simulator(_cut(path, TopicMap.from_dict({"distro": "humble"})))
+
+
+def test_the_writers_topics_are_the_hsr_defaults():
+    assert simbag.TOPICS == HSR_TOPICS
+
+
+def test_a_topic_map_naming_missing_topics_or_wrong_types_says_so(recording, caplog, tmp_path):
+    wrong = TopicMap.from_dict({"cloud": "/joint_states", "joints": "/nowhere"})
+    with caplog.at_level(logging.WARNING):
+        sits = _cut(recording, wrong)
+    assert "topic /joint_states (cloud input) has type sensor_msgs/msg/JointState" in caplog.text
+    assert "topic /nowhere (joints input) is not in" in caplog.text
+    assert sits == []  # no clouds, no joints: every situation dropped, each with its line
+    assert caplog.text.count("dropped: neither a cloud nor an action") == N
+    f = tmp_path / "t.json5"
+    f.write_text("{cloud: '/c', joint_map: {gripper: 'finger'}, // a comment\n}")
+    tm = TopicMap.from_file(f)
+    assert tm.topics["cloud"] == "/c" and tm.joint_map.gripper == "finger" and tm.topics["joints"] == "/joint_states"
+    f.write_text("{camera: '/c'}")
+    with pytest.raises(ValueError, match="unknown keys"):
+        TopicMap.from_file(f)
+
+
+def test_replay_bag_publishes_the_situations_on_robot_keys(recording, router, zsession):
+    keys = Keys("hsr1")
+    got: dict[str, list] = {"utterance": [], "cloud": [], "joints": []}
+    lock = threading.Lock()
+    types = {"utterance": Utterance, "cloud": PointCloud, "joints": JointSamples}
+
+    def on(kind):
+        def cb(sample):
+            with lock:
+                got[kind].append(decode(types[kind], sample.payload.to_bytes()))
+        return cb
+
+    subs = [zsession.declare_subscriber(getattr(keys, k), on(k)) for k in got]
+    res = subprocess.run([sys.executable, "-m", "deploy.cli", "replay-bag", str(recording), "--connect", router,
+                          "--namespace", "hsr1", "--rate", "0", "--linger", "0.5"],
+                         cwd=REPO, capture_output=True, text=True, timeout=180)
+    assert res.returncode == 0, res.stderr
+    assert wait_for(lambda: len(got["cloud"]) == N, timeout=10), res.stderr
+    for s in subs:
+        s.undeclare()
+    scenario = Scenario(0)
+    assert [u.text for u in got["utterance"]] == [scenario[k].text for k in range(N)]
+    ids = [u.situation for u in got["utterance"]]
+    assert [c.situation for c in got["cloud"]] == ids
+    assert {j.situation for j in got["joints"]} == set(ids)
+    assert sum(j.end for j in got["joints"]) == N
+    assert "published 3 situations" in res.stderr
+
+
+def test_replay_bag_reports_a_missing_or_unreadable_bag(tmp_path, router):
+    bad = tmp_path / "broken.mcap"
+    bad.write_bytes(b"not an mcap file")
+    for path in (bad, tmp_path / "absent.mcap"):
+        res = subprocess.run([sys.executable, "-m", "deploy.cli", "replay-bag", str(path), "--connect", router,
+                              "--linger", "0"], cwd=REPO, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 1 and str(path) in res.stderr, res.stderr
