@@ -1,10 +1,12 @@
-"""ROS 2 messages -> contract messages (services/ros2/convert.py), through real CDR bytes."""
+"""ROS 2 messages -> contract messages (services/ros2/convert.py), through real CDR bytes; the
+simulator's bag writer builds some of the messages."""
 
 import numpy as np
 import pytest
 
 from common.messages import PointCloud, decode as decode_wire, encode as encode_wire
 from services.ros2 import convert
+from services.simulator import bag as simbag
 
 T = convert.typestore("jazzy").types
 RNG = np.random.default_rng(7)
@@ -37,7 +39,7 @@ def _cloud2(layout, width, height, *, bigendian=False, row_pad=0, distro="jazzy"
     rows = rec.view(np.uint8).reshape(height, width * step)
     data = np.concatenate([rows, np.full((height, row_pad), 0xAB, np.uint8)], axis=1).reshape(-1)
     fields = [T["sensor_msgs/msg/PointField"](name=nm, offset=off, datatype=dt, count=1) for nm, off, dt in layout]
-    msg = T[convert.POINTCLOUD2](header=convert.header(12.5, "head_rgbd_sensor_rgb_frame"), height=height,
+    msg = T[convert.POINTCLOUD2](header=simbag.header(T, 12.5, "head_rgbd_sensor_rgb_frame"), height=height,
                                  width=width, fields=fields, is_bigendian=bigendian, point_step=step,
                                  row_step=width * step + row_pad, data=data, is_dense=False)
     expect = xyz.copy()
@@ -78,7 +80,7 @@ def test_pointcloud_round_trip_through_ros():
     pts[3] = np.nan
     cloud = PointCloud("s", pts, width=4, height=3, colors=RNG.integers(0, 256, (12, 3), dtype=np.uint8),
                        stamp=3.25, frame="cam")
-    msg = convert.pointcloud_to_ros(cloud)
+    msg = simbag.pointcloud2(T, cloud.points, cloud.colors, cloud.width, cloud.height, cloud.stamp, cloud.frame)
     back = convert.pointcloud_from_ros(convert.decode(convert.encode(msg, convert.POINTCLOUD2), convert.POINTCLOUD2))
     np.testing.assert_array_equal(back.points, pts)
     np.testing.assert_array_equal(back.colors, cloud.colors)
@@ -100,7 +102,7 @@ def test_pointcloud2_without_xyz_or_short_data_is_refused():
 
 
 def _joint_state(names, positions, stamp=1.0):
-    return T[convert.JOINT_STATE](header=convert.header(stamp), name=list(names),
+    return T[convert.JOINT_STATE](header=simbag.header(T, stamp), name=list(names),
                                   position=np.asarray(positions, dtype=np.float64),
                                   velocity=np.zeros(0), effort=np.zeros(0))
 
@@ -150,7 +152,7 @@ def test_twist_and_twist_stamped():
     v3 = T["geometry_msgs/msg/Vector3"]
     tw = T[convert.TWIST](linear=v3(x=0.12, y=0.0, z=0.0), angular=v3(x=0.0, y=0.0, z=0.3))
     assert convert.twist_forward(convert.decode(convert.encode(tw, convert.TWIST), convert.TWIST)) == 0.12
-    st = T[convert.TWIST_STAMPED](header=convert.header(1.0), twist=tw)
+    st = T[convert.TWIST_STAMPED](header=simbag.header(T, 1.0), twist=tw)
     assert convert.twist_forward(st) == 0.12
 
 

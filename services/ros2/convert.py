@@ -157,37 +157,6 @@ def pointcloud_from_ros(msg: Any, situation: str = "ros2") -> PointCloud:
                       stamp=stamp_seconds(msg.header), frame=str(msg.header.frame_id) or "camera")
 
 
-def pointcloud_to_ros(cloud: PointCloud, distro: str = "jazzy", stamp: float | None = None) -> Any:
-    """A PointCloud as a ``sensor_msgs/PointCloud2`` (x, y, z float32 at 0, 4, 8; PCL's packed float
-    ``rgb`` at 12 when the cloud has colours; 16-byte points; organized when ``height > 1``)."""
-    store = typestore(distro)
-    T = store.types
-    n = cloud.points.shape[0]
-    has_rgb = cloud.colors is not None
-    rec = np.zeros(n, dtype=np.dtype({"names": ["x", "y", "z", "rgb"], "formats": ["<f4", "<f4", "<f4", "<u4"],
-                                      "offsets": [0, 4, 8, 12], "itemsize": 16}))
-    pts = np.asarray(cloud.points, dtype=np.float32)
-    rec["x"], rec["y"], rec["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
-    fields = [T["sensor_msgs/msg/PointField"](name=c, offset=4 * i, datatype=7, count=1) for i, c in enumerate("xyz")]
-    if has_rgb:
-        c = np.asarray(cloud.colors, dtype=np.uint32)
-        rec["rgb"] = (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]
-        fields.append(T["sensor_msgs/msg/PointField"](name="rgb", offset=12, datatype=7, count=1))
-    return T[POINTCLOUD2](
-        header=header(cloud.stamp if stamp is None else stamp, cloud.frame, distro),
-        height=int(cloud.height), width=int(cloud.width), fields=fields, is_bigendian=False, point_step=16,
-        row_step=16 * int(cloud.width), data=rec.view(np.uint8).reshape(-1),
-        is_dense=bool(np.isfinite(pts).all()))
-
-
-def header(stamp: float, frame_id: str = "", distro: str = "jazzy") -> Any:
-    """A ``std_msgs/Header`` at ``stamp`` seconds (rounded to the nanosecond)."""
-    T = typestore(distro).types
-    ns = int(round(stamp * 1e9))
-    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
-                                    frame_id=frame_id)
-
-
 # -- JointState and Twist ------------------------------------------------------------------------
 
 #: Contract channels read as joint positions (the gripper's closing flag is derived, see JointMap).

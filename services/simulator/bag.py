@@ -45,7 +45,8 @@ _TYPES = {"cloud": "sensor_msgs/msg/PointCloud2", "joints": "sensor_msgs/msg/Joi
           "base": "geometry_msgs/msg/Twist", "utterance": "std_msgs/msg/String"}
 
 
-def _header(T, stamp: float, frame_id: str = ""):
+def header(T, stamp: float, frame_id: str = ""):
+    """A ``std_msgs/Header`` (``T``: a typestore's types) at ``stamp`` s, rounded to the ns."""
     ns = int(round(stamp * 1e9))
     return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
                                     frame_id=frame_id)
@@ -74,7 +75,7 @@ def pointcloud2(T, points: np.ndarray, colors: np.ndarray | None, width: int, he
         rec["rgb"] = (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]
         fields.append(field(name="rgb", offset=12, datatype=7, count=1))
     return T["sensor_msgs/msg/PointCloud2"](
-        header=_header(T, stamp, frame_id), height=int(height), width=int(width), fields=fields,
+        header=header(T, stamp, frame_id), height=int(height), width=int(width), fields=fields,
         is_bigendian=False, point_step=16, row_step=16 * int(width), data=rec.view(np.uint8).reshape(-1),
         is_dense=bool(np.isfinite(pts).all()))
 
@@ -160,7 +161,7 @@ def write_bag(path: str | Path, scenario: Scenario, start: int = 0, count: int |
                     msg = pointcloud2(T, *payload, stamp=stamp, frame_id=FRAME)
                 elif kind == "joints":
                     msg = T["sensor_msgs/msg/JointState"](
-                        header=_header(T, stamp), name=list(HSR_JOINTS),
+                        header=header(T, stamp), name=list(HSR_JOINTS),
                         position=np.array([payload.get(j, 0.0) for j in HSR_JOINTS], dtype=np.float64),
                         velocity=np.zeros(0), effort=np.zeros(0))
                 else:
