@@ -139,7 +139,7 @@ def test_a_clock_jumping_back_drops_the_open_situation_and_starts_over(caplog):
                       + _joints(T0 - 100, T0 - 90, arm=_ramp(T0 - 99, T0 - 98, 1)))
     assert cutter.dropped == 1 and "lift" not in [s.utterance.text for s in sits]
     assert [s.utterance.text for s in sits] == ["grab"]
-    assert "dropped: the clock jumped back by 101.4" in caplog.text
+    assert "dropped: the clock jumped back by 100.000 s" in caplog.text
 
 
 def test_motion_between_situations_belongs_to_none():

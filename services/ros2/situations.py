@@ -22,8 +22,10 @@ turns them into the contract's situations by this rule (times are the messages' 
    PointCloud and the action as seq-numbered JointSamples chunks of ``chunk_seconds``, the last
    with ``end``.
 5. **A clock that jumps back** (a message stamped more than ``clock_tolerance`` s before the
-   newest stamp seen: a bag looping, a robot restarted) drops the open situation with a warning
-   and starts over from the new time; smaller disorder (topics' different latencies) is accepted.
+   newest stamp of its own stream: a bag looping, a robot restarted) drops the open situation with
+   a warning and starts over from the new time. Disorder between streams (a large cloud delivered
+   after the joint states stamped after it) is no jump; within a stream, up to
+   ``clock_tolerance`` is accepted.
 6. Motion while no situation is open (the tutor resetting the robot between situations) belongs
    to none.
 
@@ -132,6 +134,7 @@ class SituationCutter:
         self.joint_map = joint_map or JointMap()
         self.log = log or logging.getLogger("groundling.ros2")
         self.now = -math.inf
+        self._latest: dict[str, float] = {}
         self.dropped = 0
         self._ids: set[str] = set()
         self._reset()
@@ -150,7 +153,7 @@ class SituationCutter:
 
     def on_utterance(self, t: float, text: str) -> list[CutSituation]:
         """The speech recogniser's text at ``t``: closes the open situation and opens one."""
-        out = self._clock(t)
+        out = self._clock(t, "utterance")
         if self.open is not None:
             out += self._close(reason="the next utterance")
         sid = situation_id(self.prefix, t)
@@ -166,7 +169,7 @@ class SituationCutter:
     def on_cloud(self, cloud: PointCloud) -> list[CutSituation]:
         """A converted cloud (its ``stamp`` is its time); the first complete one after the utterance
         becomes the open situation's object frame."""
-        out = self._clock(cloud.stamp)
+        out = self._clock(cloud.stamp, "cloud")
         s = self.open
         if s is not None and s.cloud is None and cloud.stamp >= s.t:
             if cloud.points.shape[0] and np.isfinite(cloud.points).all(axis=1).any():
@@ -179,7 +182,7 @@ class SituationCutter:
     def on_joints(self, t: float, positions: dict[str, float]) -> list[CutSituation]:
         """One JointState's mapped positions (:func:`~services.ros2.convert.joint_positions`) at ``t``;
         joints it lacks keep their last value."""
-        out = self._clock(t)
+        out = self._clock(t, "joints")
         if self._t and t <= self._t[-1]:
             return out  # a sample not newer than the last (a repeat, small disorder) adds nothing
         for c in _JOINTS:
@@ -197,7 +200,7 @@ class SituationCutter:
 
     def on_twist(self, t: float, forward: float) -> list[CutSituation]:
         """A base velocity command (m/s forward) at ``t``."""
-        out = self._clock(t)
+        out = self._clock(t, "twist")
         if self._twist_t and t < self._twist_t[-1]:
             return out
         self._twist_t.append(t)
@@ -219,11 +222,12 @@ class SituationCutter:
 
     # -- the rule ------------------------------------------------------------------------------
 
-    def _clock(self, t: float) -> list[CutSituation]:
+    def _clock(self, t: float, stream: str) -> list[CutSituation]:
         if not math.isfinite(t):
             raise ValueError(f"stamp {t} is not finite")
-        if t < self.now - self.config.clock_tolerance:
-            back = self.now - t
+        latest = self._latest.get(stream, -math.inf)
+        if t < latest - self.config.clock_tolerance:
+            back = latest - t
             if self.open is not None:
                 self.dropped += 1
                 self.log.warning("%s dropped: the clock jumped back by %.3f s (a bag looping or a robot "
@@ -232,7 +236,9 @@ class SituationCutter:
                 self.log.warning("the clock jumped back by %.3f s; starting over at %.3f", back, t)
             self._reset()
             self.now = t
+            self._latest = {stream: t}
             return []
+        self._latest[stream] = max(latest, t)
         self.now = max(self.now, t)
         return []
 

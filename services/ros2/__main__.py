@@ -1,0 +1,32 @@
+"""``python -m services.ros2``: a ROS 2 robot's topics over rmw_zenoh -> situations on ``robot/*``."""
+
+from __future__ import annotations
+
+import sys
+
+from common.runtime import run_service, service_parser
+from services.ros2.replay import add_cutter_arguments, build_cutter
+
+
+def start(session, keys, args, log):
+    from services.ros2.node import Ros2Node
+
+    topics, cutter = build_cutter(args, log)
+    return Ros2Node(session, keys, topics, cutter, log, domain=args.domain)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = service_parser("ros2", "A ROS 2 robot (rmw_zenoh) into groundling: PointCloud2, JointState, Twist and "
+                                    "the speech recogniser's String cut into situations on robot/*.")
+    parser.add_argument("--domain", type=int, default=0, metavar="ID", help="ROS domain ID (default 0)")
+    add_cutter_arguments(parser)
+    args = parser.parse_args(argv)
+    try:
+        build_cutter(args, None)
+    except (OSError, ValueError) as exc:
+        parser.error(str(exc))
+    return run_service("ros2", args, start)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

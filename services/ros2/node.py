@@ -1,0 +1,141 @@
+"""The live ROS 2 input: a robot's topics over rmw_zenoh into situations on ``robot/*``.
+
+ROS 2 with rmw_zenoh is Zenoh underneath. A topic is published on the key
+``<domain id>/<topic without leading and trailing slash>/<pkg>::msg::dds_::<Type>_/<type hash>``
+(Jazzy: ``RIHS01_<sha256>``; Humble: ``TypeHashNotSupported``); this node subscribes with ``*`` in
+the hash slot, so either distribution matches. The payload is CDR with its 4-byte encapsulation
+header; the attachment (33 bytes) holds the publisher's sequence number (int64), the source
+timestamp (int64 ns) and its GID (a length byte, 16 bytes). The sequence numbers reveal lost
+messages (logged); the source timestamp is the time of messages without a header.
+
+The Zenoh callbacks only queue the sample; one worker thread decodes, converts, feeds the
+:class:`~services.ros2.situations.SituationCutter` and publishes each closed situation, and lets
+robot time pass when nothing arrives so that timeouts fire.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import struct
+import threading
+import time
+from collections import Counter
+
+import zenoh
+
+from common.keys import Keys
+from services.ros2 import convert
+from services.ros2.bags import feed
+from services.ros2.replay import RobotPublisher
+from services.ros2.situations import SituationCutter
+from services.ros2.topics import TYPES, TopicMap
+
+ATTACHMENT = struct.Struct("<qqB16s")  # sequence number, source timestamp ns, GID length, GID
+
+
+def dds_type(msgtype: str) -> str:
+    """rmw_zenoh's name of a message type: ``sensor_msgs/msg/JointState`` -> ``sensor_msgs::msg::dds_::JointState_``."""
+    pkg, kind, name = msgtype.split("/")
+    return f"{pkg}::{kind}::dds_::{name}_"
+
+
+def topic_key(domain: int, topic: str, msgtype: str, type_hash: str = "*") -> str:
+    """The rmw_zenoh key expression of a topic (``type_hash`` ``*`` matches any distribution)."""
+    return f"{domain}/{topic.strip('/')}/{dds_type(msgtype)}/{type_hash}"
+
+
+def parse_attachment(att: bytes | None) -> tuple[int, int, bytes] | None:
+    """``(sequence number, source timestamp ns, GID)`` of an rmw_zenoh attachment, None if it is not one."""
+    if att is None or len(att) != ATTACHMENT.size:
+        return None
+    seq, ts, n, gid = ATTACHMENT.unpack(att)
+    return seq, ts, gid[:n]
+
+
+class Ros2Node:
+    """Subscribes to the topic map's topics on rmw_zenoh keys and publishes cut situations.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    keys : Keys
+    topics : TopicMap
+    cutter : SituationCutter
+    log : logging.Logger
+    domain : int
+        The ROS domain ID (``ROS_DOMAIN_ID``).
+    idle : float
+        Seconds without a message after which robot time is advanced by the wall clock.
+    """
+
+    def __init__(self, session: zenoh.Session, keys: Keys, topics: TopicMap, cutter: SituationCutter,
+                 log: logging.Logger, domain: int = 0, idle: float = 0.5):
+        self.topics, self.cutter, self.log, self.idle = topics, cutter, log, idle
+        self.publisher = RobotPublisher(session, keys)
+        self.queue: queue.Queue = queue.Queue(maxsize=10_000)
+        self.stopping = threading.Event()
+        self.last_seq: dict[bytes, int] = {}
+        self.missed: Counter = Counter()
+        self.published = 0
+        self.worker = threading.Thread(target=self._work, name="ros2-worker", daemon=True)
+        self.worker.start()
+        self.subscribers = []
+        for kind, topic in topics.topics.items():
+            if topic is None:
+                continue
+            for msgtype in TYPES[kind]:
+                key = topic_key(domain, topic, msgtype)
+                self.subscribers.append(session.declare_subscriber(
+                    key, lambda s, kind=kind, msgtype=msgtype: self._on_sample(kind, msgtype, s)))
+                log.info("subscribed to %s (%s input)", key, kind)
+
+    def _on_sample(self, kind: str, msgtype: str, sample: zenoh.Sample) -> None:
+        att = sample.attachment.to_bytes() if sample.attachment is not None else None
+        try:
+            self.queue.put_nowait((kind, msgtype, str(sample.key_expr), sample.payload.to_bytes(), att))
+        except queue.Full:
+            self.log.error("%s: queue full, message dropped", sample.key_expr)
+
+    def _work(self) -> None:
+        robot_now, wall_at = None, time.monotonic()
+        while not self.stopping.is_set():
+            try:
+                kind, msgtype, key, payload, att = self.queue.get(timeout=self.idle)
+            except queue.Empty:
+                if robot_now is not None:
+                    self._publish(self.cutter.advance(robot_now + time.monotonic() - wall_at))
+                continue
+            meta = parse_attachment(att)
+            if meta is not None:
+                self._check_gap(key, *meta)
+            arrival = meta[1] * 1e-9 if meta is not None and meta[1] > 0 else time.time()
+            try:
+                msg = convert.decode(payload, msgtype, self.topics.distro)
+            except ValueError as exc:
+                self.log.error("%s: %s", key, exc)
+                continue
+            try:
+                self._publish(feed(self.cutter, kind, arrival, msg, self.topics, self.log))
+            except Exception as exc:  # one bad message is one log line, never a dead worker
+                self.log.error("%s: %s: %s", key, type(exc).__name__, exc)
+            robot_now, wall_at = self.cutter.now, time.monotonic()
+
+    def _check_gap(self, key: str, seq: int, _ts: int, gid: bytes) -> None:
+        last = self.last_seq.get(gid)
+        if last is not None and seq > last + 1:
+            self.missed[key] += seq - last - 1
+            self.log.warning("%s: %d messages missed (sequence %d after %d)", key, seq - last - 1, seq, last)
+        self.last_seq[gid] = seq if last is None else max(seq, last)
+
+    def _publish(self, situations) -> None:
+        for sit in situations:
+            self.publisher.publish(sit)
+            self.published += 1
+
+    def close(self) -> None:
+        for s in self.subscribers:
+            s.undeclare()
+        self.stopping.set()
+        self.worker.join(timeout=5)
+        self.publisher.close()
