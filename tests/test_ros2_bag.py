@@ -66,10 +66,10 @@ def test_a_written_bag_replays_to_the_simulators_situations(recording):
     _check_against_the_simulator(_cut(recording))
 
 
-def test_the_rosbag2_directory_form_and_humble(tmp_path):
+def test_a_rosbag2_directory_with_sqlite3_storage_and_humble(tmp_path):
     path = tmp_path / "scenario"
-    simbag.write_bag(path, Scenario(0), 0, N, t0=1.8e9, distro="humble")
-    assert (path / "metadata.yaml").is_file() and (path / "scenario.mcap").is_file()
+    simbag.write_bag(path, Scenario(0), 0, N, t0=1.8e9, distro="humble", storage="sqlite3")
+    assert (path / "metadata.yaml").is_file() and (path / "scenario.db3").is_file()
     _check_against_the_simulator(_cut(path, TopicMap.from_dict({"distro": "humble"})))
 
 

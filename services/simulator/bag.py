@@ -132,24 +132,27 @@ def scenario_events(scenario: Scenario, start: int = 0, count: int | None = None
 
 
 def write_bag(path: str | Path, scenario: Scenario, start: int = 0, count: int | None = None, t0: float = 1.7e9,
-              distro: str = "jazzy", log=None) -> dict[str, int]:
-    """Write the scenario's situations ``start .. start + count - 1`` as a rosbag2 MCAP recording.
+              distro: str = "jazzy", storage: str = "mcap", log=None) -> dict[str, int]:
+    """Write the scenario's situations ``start .. start + count - 1`` as a rosbag2 recording.
 
     ``path`` ending in ``.mcap`` gives that single MCAP file (what ``ros2 bag play`` and Foxglove
-    open); any other path a rosbag2 directory (``metadata.yaml`` and the MCAP file inside), as
-    ``ros2 bag record -s mcap -o PATH`` writes. Returns messages written per topic kind.
+    open); any other path a rosbag2 directory (``metadata.yaml`` and the storage file inside), as
+    ``ros2 bag record -s mcap|sqlite3 -o PATH`` writes. Returns messages written per topic kind.
     """
+    plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
     path = Path(path)
     if path.exists():
         raise FileExistsError(f"{path} exists already; not overwriting")
     store = get_typestore({"humble": Stores.ROS2_HUMBLE, "jazzy": Stores.ROS2_JAZZY}[distro])
     T = store.types
     single = path.suffix == ".mcap"
+    if single and storage != "mcap":
+        raise ValueError(f"{path}: a single .mcap file holds MCAP storage only")
     tmp = Path(tempfile.mkdtemp(prefix=".bag-", dir=path.parent)) if single else None
     target = tmp / path.stem if single else path
     counts = dict.fromkeys(TOPICS, 0)
     try:
-        with Writer(target, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        with Writer(target, version=9, storage_plugin=plugin) as writer:
             conns = {k: writer.add_connection(TOPICS[k], _TYPES[k], typestore=store) for k in TOPICS}
             v3 = T["geometry_msgs/msg/Vector3"]
             for stamp, kind, payload in scenario_events(scenario, start, count, t0):
