@@ -108,7 +108,7 @@ def test_replay_bag_publishes_the_situations_on_robot_keys(recording, router, zs
 
     subs = [zsession.declare_subscriber(getattr(keys, k), on(k)) for k in got]
     res = subprocess.run([sys.executable, "-m", "deploy.cli", "replay-bag", str(recording), "--connect", router,
-                          "--namespace", "hsr1", "--rate", "0", "--linger", "0.5"],
+                          "--namespace", "hsr1", "--rate", "0", "--linger", "0.5", "--wait", "5"],
                          cwd=REPO, capture_output=True, text=True, timeout=180)
     assert res.returncode == 0, res.stderr
     assert wait_for(lambda: len(got["cloud"]) == N, timeout=10), res.stderr
@@ -128,5 +128,5 @@ def test_replay_bag_reports_a_missing_or_unreadable_bag(tmp_path, router):
     bad.write_bytes(b"not an mcap file")
     for path in (bad, tmp_path / "absent.mcap"):
         res = subprocess.run([sys.executable, "-m", "deploy.cli", "replay-bag", str(path), "--connect", router,
-                              "--linger", "0"], cwd=REPO, capture_output=True, text=True, timeout=120)
+                              "--linger", "0", "--wait", "0"], cwd=REPO, capture_output=True, text=True, timeout=120)
         assert res.returncode == 1 and str(path) in res.stderr, res.stderr

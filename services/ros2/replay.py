@@ -55,6 +55,22 @@ class RobotPublisher:
                       "cloud": declare_publisher(session, keys.cloud, cache=4),
                       "joints": declare_publisher(session, keys.joints, cache=32)}
 
+    def wait_for_subscribers(self, session, keys: Keys, timeout: float, log) -> bool:
+        """Wait until ``robot/*`` has subscribers (Zenoh drops a put that matches none the session
+        knows of, and a session opened a moment ago knows none yet); False after ``timeout`` s."""
+        probes = [session.declare_publisher(k) for k in (keys.utterance, keys.cloud, keys.joints)]
+        deadline = time.monotonic() + timeout
+        try:
+            while not all(p.matching_status for p in probes) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            ok = all(p.matching_status for p in probes)
+        finally:
+            for p in probes:
+                p.undeclare()
+        if not ok:
+            log.warning("no subscriber to every robot/* key after %.0f s; publishing anyway", timeout)
+        return ok
+
     def publish(self, sit) -> int:
         """Publish one CutSituation; returns the number of messages."""
         self._pubs["utterance"].put(encode(sit.utterance))
@@ -75,6 +91,8 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     add_cutter_arguments(parser)
     parser.add_argument("--rate", type=float, default=1.0, metavar="R",
                         help="play R times as fast as recorded; 0: as fast as possible (default 1)")
+    parser.add_argument("--wait", type=float, default=10.0, metavar="S",
+                        help="wait up to S seconds for subscribers to robot/* before publishing (default 10)")
     parser.add_argument("--linger", type=float, default=1.0, metavar="S",
                         help="seconds to stay connected after the last situation, for late subscribers (default 1)")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
@@ -106,6 +124,7 @@ def run(name: str, args: argparse.Namespace) -> int:
     with zenoh.open(conf) as session:
         pub = RobotPublisher(session, keys)
         try:
+            pub.wait_for_subscribers(session, keys, args.wait, log)
             wall0 = bag0 = None
             with tqdm(desc="situations", unit="sit", disable=None) as bar:
                 for bag_time, sit in cut_bag(args.bag, topics, cutter, log):
