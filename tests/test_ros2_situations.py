@@ -97,6 +97,20 @@ def test_the_next_utterance_ends_a_running_action():
     assert t2[0] >= T0 + 10 - 0.5 - 1e-9
 
 
+def test_a_robot_that_never_rests_closes_after_max_action(caplog):
+    events = [(T0, "utterance", "move it"), (T0 + 0.2, "cloud", _cloud(T0 + 0.2))]
+    events += _joints(T0, T0 + 40, arm=lambda t: 0.5 * (t - T0))
+    cutter = SituationCutter(config=CutterConfig(max_action=20.0))
+    with caplog.at_level(logging.WARNING):
+        sits = []
+        for t, kind, v in events:
+            sits += cutter.on_utterance(t, v) if kind == "utterance" else \
+                cutter.on_cloud(v) if kind == "cloud" else cutter.on_joints(t, v)
+    assert len(sits) == 1 and "still moving 20 s after the first motion" in caplog.text
+    t = np.concatenate([c.t for c in sits[0].joints])
+    assert t[-1] <= T0 + 21.0
+
+
 def test_no_motion_closes_without_an_action_and_says_so(caplog):
     events = [(T0, "utterance", "the red cup"), (T0 + 0.2, "cloud", _cloud(T0 + 0.2))] + _joints(T0, T0 + 20)
     cutter = SituationCutter(config=CutterConfig(motion_timeout=8.0))

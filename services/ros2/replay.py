@@ -29,6 +29,8 @@ def add_cutter_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--motion-timeout", type=float, default=15.0, metavar="S",
                         help="close a situation without an action when no motion comes this long after the utterance "
                              "(default 15)")
+    parser.add_argument("--max-action", type=float, default=120.0, metavar="S",
+                        help="cut an action that has not come to rest this long after its first motion (default 120)")
     parser.add_argument("--cloud-timeout", type=float, default=5.0, metavar="S",
                         help="close a situation without an object frame when no cloud comes this long after the "
                              "utterance (default 5)")
@@ -42,7 +44,7 @@ def build_cutter(args: argparse.Namespace, log):
     from services.ros2.topics import TopicMap
 
     topics = TopicMap.from_file(args.topics) if args.topics else TopicMap()
-    config = CutterConfig(quiet_time=args.quiet_time, motion_timeout=args.motion_timeout,
+    config = CutterConfig(quiet_time=args.quiet_time, motion_timeout=args.motion_timeout, max_action=args.max_action,
                           cloud_timeout=args.cloud_timeout, chunk_seconds=args.chunk_seconds)
     return topics, SituationCutter(args.namespace, config, topics.joint_map, log)
 

@@ -11,7 +11,8 @@ turns them into the contract's situations by this rule (times are the messages' 
    decoded, and at least one valid point). Later clouds are ignored.
 3. **Its action is the joint stream from the first motion after the utterance** (less
    ``pre_roll`` s) **until the robot has been still for** ``quiet_time`` **s** (ending
-   ``post_roll`` s after the last motion), or until the next utterance. Motion: a joint's position,
+   ``post_roll`` s after the last motion), or until the next utterance, or at most ``max_action``
+   s (a robot that never comes to rest, with a warning). Motion: a joint's position,
    averaged over ``smooth`` s, moved more than its threshold from where it last rested
    (:data:`DEFAULT_THRESHOLDS`), the averaged base velocity exceeds its threshold, or the gripper
    closes (see :class:`~services.ros2.convert.JointMap`).
@@ -63,13 +64,14 @@ class CutterConfig:
     post_roll: float = 0.5
     smooth: float = 0.25
     motion_timeout: float = 15.0
+    max_action: float = 120.0
     cloud_timeout: float = 5.0
     clock_tolerance: float = 0.5
     chunk_seconds: float = 1.0
     thresholds: dict = field(default_factory=lambda: dict(DEFAULT_THRESHOLDS))
 
     def __post_init__(self):
-        for name in ("quiet_time", "pre_roll", "post_roll", "smooth", "motion_timeout", "cloud_timeout",
+        for name in ("quiet_time", "pre_roll", "post_roll", "smooth", "motion_timeout", "max_action", "cloud_timeout",
                      "clock_tolerance", "chunk_seconds"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0) or (name == "chunk_seconds" and v == 0):
@@ -300,6 +302,11 @@ class SituationCutter:
         c = self.config
         if s.onset is not None:
             action_over = t - s.last_motion >= c.quiet_time
+            if not action_over and t - s.onset >= c.max_action:
+                self.log.warning("%s: still moving %g s after the first motion; the action is cut there",
+                                 s.situation, c.max_action)
+                s.last_motion = min(s.last_motion, s.onset + c.max_action - c.post_roll)
+                action_over = True
         else:
             action_over = t - s.t >= c.motion_timeout
         cloud_settled = s.cloud is not None or t - s.t >= c.cloud_timeout
