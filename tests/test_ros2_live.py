@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import struct
 import threading
 import time
@@ -13,6 +14,7 @@ import zenoh
 
 from common.keys import Keys
 from common.messages import JointSamples, PointCloud, Utterance, decode
+from common.wire import packb
 from services.ros2 import convert
 from services.ros2.node import parse_attachment, topic_key
 from services.ros2.topics import TopicMap
@@ -97,6 +99,26 @@ def test_rmw_zenoh_stream_into_the_service(distro, start_service, zsession, tmp_
     assert "/joint_states/sensor_msgs::msg::dds_::JointState_/" in log and "1 messages missed" in log
     assert "undecodable CDR" in log
     assert service.proc.poll() is None and service.stop() == 0
+
+
+def test_the_lexicon_goes_out_on_a_ros_topic(start_service, zsession):
+    got = []
+    sub = zsession.declare_subscriber("0/groundling/mappings/std_msgs::msg::dds_::String_/*",
+                                      lambda s: got.append((str(s.key_expr), s.payload.to_bytes(),
+                                                            s.attachment.to_bytes())))
+    start_service("ros2", namespace="hsr1")
+    mappings = {"situations": 3, "words": {"red": {"percept": "color:1", "count": 3, "confidence": 0.9}},
+                "percepts": {}, "auxiliary": ["the"], "phrases": []}
+    pub = zsession.declare_publisher(Keys("hsr1").updates)
+    for _ in range(2):
+        pub.put(packb(mappings))
+    pub.put(b"not msgpack")
+    assert wait_for(lambda: len(got) == 2, timeout=10)
+    key, payload, att = got[0]
+    assert key.endswith(convert.typestore("jazzy").hash_rihs01(convert.STRING))
+    assert json.loads(convert.decode(payload, convert.STRING).data) == mappings
+    assert [parse_attachment(a)[0] for _, _, a in got] == [1, 2] and len(att) == 33
+    sub.undeclare()
 
 
 def _topic_file(tmp_path, distro):

@@ -12,13 +12,17 @@ def start(session, keys, args, log):
     from services.ros2.node import Ros2Node
 
     topics, cutter = build_cutter(args, log)
-    return Ros2Node(session, keys, topics, cutter, log, domain=args.domain)
+    return Ros2Node(session, keys, topics, cutter, log, domain=args.domain,
+                    mappings_topic=args.mappings_topic or None)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = service_parser("ros2", "A ROS 2 robot (rmw_zenoh) into groundling: PointCloud2, JointState, Twist and "
                                     "the speech recogniser's String cut into situations on robot/*.")
     parser.add_argument("--domain", type=int, default=0, metavar="ID", help="ROS domain ID (default 0)")
+    parser.add_argument("--mappings-topic", default="/groundling/mappings", metavar="TOPIC",
+                        help="ROS topic (std_msgs/String, JSON) the lexicon is published on after each situation; "
+                             "'' for none (default /groundling/mappings)")
     add_cutter_arguments(parser)
     args = parser.parse_args(argv)
     try:

@@ -8,6 +8,11 @@ header; the attachment (33 bytes) holds the publisher's sequence number (int64),
 timestamp (int64 ns) and its GID (a length byte, 16 bytes). The sequence numbers reveal lost
 messages (logged); the source timestamp is the time of messages without a header.
 
+Seen from ROS: after each situation grounding learned (``grounding/updates``), the lexicon goes out
+on ``/groundling/mappings`` as a ``std_msgs/msg/String`` holding the Mappings as JSON, on that
+topic's rmw_zenoh key with rmw_zenoh's attachment, so that a ROS node subscribing to it gets what
+was learned.
+
 The Zenoh callbacks only queue the sample; one worker thread decodes, converts, feeds the
 :class:`~services.ros2.situations.SituationCutter` and publishes each closed situation, and lets
 robot time pass when nothing arrives so that timeouts fire.
@@ -16,6 +21,7 @@ robot time pass when nothing arrives so that timeouts fire.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import struct
 import threading
@@ -25,6 +31,8 @@ from collections import Counter
 import zenoh
 
 from common.keys import Keys
+from common.messages import Mappings
+from common.wire import ContractError, dumps_json, unpackb
 from services.ros2 import convert
 from services.ros2.bags import feed
 from services.ros2.replay import RobotPublisher
@@ -43,6 +51,11 @@ def dds_type(msgtype: str) -> str:
 def topic_key(domain: int, topic: str, msgtype: str, type_hash: str = "*") -> str:
     """The rmw_zenoh key expression of a topic (``type_hash`` ``*`` matches any distribution)."""
     return f"{domain}/{topic.strip('/')}/{dds_type(msgtype)}/{type_hash}"
+
+
+def attachment(seq: int, stamp_ns: int, gid: bytes) -> bytes:
+    """rmw_zenoh's attachment: sequence number, source timestamp (ns), GID (16 bytes)."""
+    return ATTACHMENT.pack(seq, stamp_ns, len(gid), gid)
 
 
 def parse_attachment(att: bytes | None) -> tuple[int, int, bytes] | None:
@@ -70,7 +83,8 @@ class Ros2Node:
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, topics: TopicMap, cutter: SituationCutter,
-                 log: logging.Logger, domain: int = 0, idle: float = 0.5):
+                 log: logging.Logger, domain: int = 0, idle: float = 0.5,
+                 mappings_topic: str | None = "/groundling/mappings"):
         self.topics, self.cutter, self.log, self.idle = topics, cutter, log, idle
         self.publisher = RobotPublisher(session, keys)
         self.queue: queue.Queue = queue.Queue(maxsize=10_000)
@@ -89,6 +103,16 @@ class Ros2Node:
                 self.subscribers.append(session.declare_subscriber(
                     key, lambda s, kind=kind, msgtype=msgtype: self._on_sample(kind, msgtype, s)))
                 log.info("subscribed to %s (%s input)", key, kind)
+        self._mappings_pub = self._updates_sub = None
+        if mappings_topic:
+            store = convert.typestore(topics.distro)
+            type_hash = store.hash_rihs01(convert.STRING) if topics.distro != "humble" else "TypeHashNotSupported"
+            key = topic_key(domain, mappings_topic, convert.STRING, type_hash)
+            self._mappings_pub = session.declare_publisher(key)
+            self._mappings_seq, self._gid = 0, os.urandom(16)
+            self._mappings_lock = threading.Lock()
+            self._updates_sub = session.declare_subscriber(keys.updates, self._on_update)
+            log.info("publishing the lexicon on %s", key)
 
     def _on_sample(self, kind: str, msgtype: str, sample: zenoh.Sample) -> None:
         att = sample.attachment.to_bytes() if sample.attachment is not None else None
@@ -96,6 +120,19 @@ class Ros2Node:
             self.queue.put_nowait((kind, msgtype, str(sample.key_expr), sample.payload.to_bytes(), att))
         except queue.Full:
             self.log.error("%s: queue full, message dropped", sample.key_expr)
+
+    def _on_update(self, sample: zenoh.Sample) -> None:
+        try:
+            d = unpackb(sample.payload.to_bytes(), max_bytes=Mappings.max_bytes)
+            Mappings.from_wire(d)
+        except ContractError as exc:
+            self.log.error("bad grounding/updates message: %s", exc)
+            return
+        msg = convert.typestore(self.topics.distro).types[convert.STRING](data=dumps_json(d).decode())
+        with self._mappings_lock:
+            self._mappings_seq += 1
+            self._mappings_pub.put(convert.encode(msg, convert.STRING, self.topics.distro),
+                                   attachment=attachment(self._mappings_seq, time.time_ns(), self._gid))
 
     def _work(self) -> None:
         robot_now, wall_at = None, time.monotonic()
@@ -134,7 +171,7 @@ class Ros2Node:
             self.published += 1
 
     def close(self) -> None:
-        for s in self.subscribers:
+        for s in self.subscribers + [x for x in (self._updates_sub, self._mappings_pub) if x is not None]:
             s.undeclare()
         self.stopping.set()
         self.worker.join(timeout=5)
