@@ -13,7 +13,7 @@ from deploy.cli import COMMANDS, build_parser
 ARGPARSE_DEFAULT = re.compile(r"\s*\(default: [^()]*\)$")
 
 ENTRY_POINTS = ["services.perception.__main__", "services.actions.__main__", "services.grounding.__main__",
-                "services.clustering.__main__",
+                "services.clustering.__main__", "services.ros2.__main__",
                 "services.simulator.__main__", "deploy.router", "deploy.security", "experiments.fleet"]
 
 

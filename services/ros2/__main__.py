@@ -19,10 +19,10 @@ def start(session, keys, args, log):
 def main(argv: list[str] | None = None) -> int:
     parser = service_parser("ros2", "A ROS 2 robot (rmw_zenoh) into groundling: PointCloud2, JointState, Twist and "
                                     "the speech recogniser's String cut into situations on robot/*.")
-    parser.add_argument("--domain", type=int, default=0, metavar="ID", help="ROS domain ID (default 0)")
+    parser.add_argument("--domain", type=int, default=0, metavar="ID", help="ROS domain ID")
     parser.add_argument("--mappings-topic", default="/groundling/mappings", metavar="TOPIC",
                         help="ROS topic (std_msgs/String, JSON) the lexicon is published on after each situation; "
-                             "'' for none (default /groundling/mappings)")
+                             "'' for none")
     add_cutter_arguments(parser)
     args = parser.parse_args(argv)
     try:

@@ -25,17 +25,16 @@ def add_cutter_arguments(parser: argparse.ArgumentParser) -> None:
                         help="topic map: which topics hold the cloud, joints, base velocity and utterance, the ROS 2 "
                              "distribution and the joint names (default: the HSR's)")
     parser.add_argument("--quiet-time", type=float, default=2.0, metavar="S",
-                        help="an action is over when the robot has been still this long (default 2)")
+                        help="an action is over when the robot has been still this long")
     parser.add_argument("--motion-timeout", type=float, default=15.0, metavar="S",
-                        help="close a situation without an action when no motion comes this long after the utterance "
-                             "(default 15)")
+                        help="close a situation without an action when no motion comes this long after the utterance")
     parser.add_argument("--max-action", type=float, default=120.0, metavar="S",
-                        help="cut an action that has not come to rest this long after its first motion (default 120)")
+                        help="cut an action that has not come to rest this long after its first motion")
     parser.add_argument("--cloud-timeout", type=float, default=5.0, metavar="S",
                         help="close a situation without an object frame when no cloud comes this long after the "
-                             "utterance (default 5)")
+                             "utterance")
     parser.add_argument("--chunk-seconds", type=float, default=1.0, metavar="S",
-                        help="seconds of joint stream per robot/joints message (default 1)")
+                        help="seconds of joint stream per robot/joints message")
 
 
 def build_cutter(args: argparse.Namespace, log):
@@ -92,11 +91,11 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     add_connection_arguments(parser)
     add_cutter_arguments(parser)
     parser.add_argument("--rate", type=float, default=1.0, metavar="R",
-                        help="play R times as fast as recorded; 0: as fast as possible (default 1)")
+                        help="play R times as fast as recorded; 0: as fast as possible")
     parser.add_argument("--wait", type=float, default=10.0, metavar="S",
-                        help="wait up to S seconds for subscribers to robot/* before publishing (default 10)")
+                        help="wait up to S seconds for subscribers to robot/* before publishing")
     parser.add_argument("--linger", type=float, default=1.0, metavar="S",
-                        help="seconds to stay connected after the last situation, for late subscribers (default 1)")
+                        help="seconds to stay connected after the last situation, for late subscribers")
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
 
 

@@ -16,7 +16,7 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
                              "MCAP file, any other PATH a rosbag2 directory (HSR topics, real message types, no "
                              "situation IDs)")
     parser.add_argument("--bag-distro", default="jazzy", choices=("humble", "jazzy"),
-                        help="ROS 2 distribution whose message definitions the bag records (default jazzy)")
+                        help="ROS 2 distribution whose message definitions the bag records")
 
 
 def run(name: str, args: argparse.Namespace) -> int:
