@@ -4,7 +4,8 @@ is SIGKILLed every 10-20 s; the launcher restarts it, and the end mappings equal
 The situations are fed at the features and utterance level (ObjectFeatures, ActionFeatures,
 Utterance), so the test exercises the stateful half of the system (the join, the clustering and
 grounding state, the delivery caches, the router) at a pace where 300 situations take about a
-minute, not the half hour perception would need for 300 clouds. The driver publishes a situation,
+minute or more (the chaos run is paced at 0.25 s a situation at least, so that it spans several
+faults), not the half hour perception would need for 300 clouds. The driver publishes a situation,
 waits until grounding counts it and publishes it again (a repeat changes nothing) when no progress
 is seen for a while, as the simulator's driver does.
 """
@@ -29,6 +30,9 @@ from services.simulator.vocabulary import ACTIONS, COLORS, SHAPES, scenario
 N = 300
 #: Seconds without progress before the driver publishes a situation again.
 REPUBLISH = 6.0
+#: Least seconds per situation in the chaos run, so that the 300 situations span several faults
+#: however fast the services are (a robot gives a situation every few seconds, not every 0.1 s).
+PACE = 0.25
 TARGETS = ("clustering", "grounding", "router")
 
 pytestmark = pytest.mark.slow
@@ -51,13 +55,15 @@ def situations(n: int = N):
     return out[:n]
 
 
-def drive(stack: Stack, sits, on_progress=None) -> dict:
-    """Publish each situation until grounding has learned it; returns the end mappings."""
+def drive(stack: Stack, sits, on_progress=None, pace: float = 0.0) -> dict:
+    """Publish each situation until grounding has learned it, at most one every ``pace`` seconds;
+    returns the end mappings."""
     keys = stack.keys
     with zenoh.open(stack.client_config()) as s:
         pubs = {k: declare_publisher(s, k) for k in (keys.object_features, keys.action_features, keys.utterance)}
         try:
             for i, (sid, text, obj, vec) in enumerate(sits):
+                started = time.monotonic()
                 payloads = [(keys.object_features, encode(ObjectFeatures(sid, [0.0, 0.0, 1.0, -1.0], [obj]))),
                             (keys.action_features, encode(ActionFeatures(sid, vec, 3))),
                             (keys.utterance, encode(Utterance(sid, text)))]
@@ -70,6 +76,7 @@ def drive(stack: Stack, sits, on_progress=None) -> dict:
                     assert time.monotonic() < deadline, f"situation {sid} not learned in 300 s"
                 if on_progress is not None:
                     on_progress(i)
+                time.sleep(max(0.0, started + pace - time.monotonic()))
             return query_mappings(s, keys)
         finally:
             for p in pubs.values():
@@ -115,7 +122,7 @@ def test_sigkill_every_10_to_20_s_during_300_situations_keeps_the_clean_runs_map
         monkey = threading.Thread(target=chaos, daemon=True)
         monkey.start()
         try:
-            mappings = drive(st, sits)
+            mappings = drive(st, sits, pace=PACE)
         finally:
             done.set()
             monkey.join()
