@@ -203,3 +203,23 @@ def lexicon_diff(a: dict, b: dict) -> dict:
     """The words whose grounding differs between two runs (for the assertion message)."""
     wa, wb = learned_lexicon(a)["words"], learned_lexicon(b)["words"]
     return {w: (wa.get(w), wb.get(w)) for w in sorted(set(wa) | set(wb)) if wa.get(w) != wb.get(w)}
+
+
+def listen_robot(session: zenoh.Session, keys: Keys) -> tuple[dict[str, list], list]:
+    """Subscribers collecting the decoded ``robot/utterance``, ``robot/cloud`` and ``robot/joints``
+    messages of ``keys``: returns ``(got, subscribers)``, ``got[kind]`` in arrival order."""
+    import threading
+
+    from common.messages import JointSamples, PointCloud, Utterance, decode
+
+    got: dict[str, list] = {"utterance": [], "cloud": [], "joints": []}
+    types = {"utterance": Utterance, "cloud": PointCloud, "joints": JointSamples}
+    lock = threading.Lock()
+
+    def on(kind):
+        def cb(sample):
+            with lock:
+                got[kind].append(decode(types[kind], sample.payload.to_bytes()))
+        return cb
+
+    return got, [session.declare_subscriber(getattr(keys, k), on(k)) for k in got]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import logging
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -13,13 +12,12 @@ import pytest
 import zenoh
 
 from common.keys import Keys
-from common.messages import JointSamples, PointCloud, Utterance, decode
 from services.ros2.bags import cut_bag
 from services.ros2.situations import SituationCutter
 from services.ros2.topics import HSR_TOPICS, TopicMap
 from services.simulator import bag as simbag
 from services.simulator.scenario import Scenario
-from tests.conftest import REPO, wait_for
+from tests.conftest import REPO, listen_robot, wait_for
 
 N = 3
 LOG = logging.getLogger("test")
@@ -96,17 +94,7 @@ def test_a_topic_map_naming_missing_topics_or_wrong_types_says_so(recording, cap
 
 def test_replay_bag_publishes_the_situations_on_robot_keys(recording, router, zsession):
     keys = Keys("hsr1")
-    got: dict[str, list] = {"utterance": [], "cloud": [], "joints": []}
-    lock = threading.Lock()
-    types = {"utterance": Utterance, "cloud": PointCloud, "joints": JointSamples}
-
-    def on(kind):
-        def cb(sample):
-            with lock:
-                got[kind].append(decode(types[kind], sample.payload.to_bytes()))
-        return cb
-
-    subs = [zsession.declare_subscriber(getattr(keys, k), on(k)) for k in got]
+    got, subs = listen_robot(zsession, keys)
     res = subprocess.run([sys.executable, "-m", "deploy.cli", "replay-bag", str(recording), "--connect", router,
                           "--namespace", "hsr1", "--rate", "0", "--linger", "0.5", "--wait", "5"],
                          cwd=REPO, capture_output=True, text=True, timeout=180)

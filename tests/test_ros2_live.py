@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import struct
-import threading
 import time
 
 import numpy as np
@@ -13,14 +12,13 @@ import pytest
 import zenoh
 
 from common.keys import Keys
-from common.messages import JointSamples, PointCloud, Utterance, decode
 from common.wire import packb
 from services.ros2 import convert
 from services.ros2.node import parse_attachment, topic_key
 from services.ros2.topics import TopicMap
 from services.simulator import bag as simbag
 from services.simulator.scenario import Scenario
-from tests.conftest import wait_for
+from tests.conftest import listen_robot, wait_for
 
 N = 2
 GID = bytes(range(16))
@@ -47,17 +45,7 @@ def test_rmw_zenoh_stream_into_the_service(distro, start_service, zsession, tmp_
     simbag.write_bag(path, Scenario(0), 0, N, t0=1.8e9, distro=distro)
     store = convert.typestore(distro)
     keys = Keys("hsr1")
-    got: dict[str, list] = {"utterance": [], "cloud": [], "joints": []}
-    types = {"utterance": Utterance, "cloud": PointCloud, "joints": JointSamples}
-    lock = threading.Lock()
-
-    def on(kind):
-        def cb(sample):
-            with lock:
-                got[kind].append(decode(types[kind], sample.payload.to_bytes()))
-        return cb
-
-    subs = [zsession.declare_subscriber(getattr(keys, k), on(k)) for k in got]
+    got, subs = listen_robot(zsession, keys)
     service = start_service("ros2", "--topics", str(_topic_file(tmp_path, distro)), namespace="hsr1")
     from rosbags.rosbag2.storage_mcap import McapReader
 

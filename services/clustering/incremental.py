@@ -105,13 +105,13 @@ class IncrementalDBSCAN:
         if n == 0:
             self._count[:0] = 0
             return self
-        if distances is not None and tree is not None:
+        if distances is not None:
             counts = (distances <= self.eps).sum(axis=1)
-            labels = _tree_components(tree, counts >= self.min_samples, self.eps)
-        elif distances is not None:
-            counts = (distances <= self.eps).sum(axis=1)
-            labels = DBSCAN(eps=self.eps, min_samples=self.min_samples,
-                            metric="precomputed").fit(distances).labels_
+            if tree is not None:
+                labels = _tree_components(tree, counts >= self.min_samples, self.eps)
+            else:
+                labels = DBSCAN(eps=self.eps, min_samples=self.min_samples,
+                                metric="precomputed").fit(distances).labels_
         else:
             graph = NearestNeighbors(radius=self.eps).fit(x).radius_neighbors_graph(x, mode="distance")
             counts = np.diff(graph.indptr)  # a query point given explicitly is its own neighbour

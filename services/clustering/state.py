@@ -191,10 +191,11 @@ class ClusteringState:
         """After each run, once its result went out: record it as published, hand the IDs to the
         writer thread, and snapshot when due."""
         self.mark_published(engine)
-        self._writer.put(IDS_NAME, _ids_maker(engine))
         if (_fits(engine) != self._snap_fits
                 or len(engine) - self._snap_at >= self.checkpoint_every):
-            self.write_snapshot(engine, wait=False)
+            self.write_snapshot(engine, wait=False)  # hands the IDs over too
+        else:
+            self._writer.put(IDS_NAME, _ids_maker(engine))
 
     def mark_published(self, engine: ClusteringEngine) -> None:
         """Record that the results of the engine's situations so far went out (``published``)."""
