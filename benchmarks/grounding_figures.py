@@ -31,17 +31,9 @@ def run(mode: str, seed: int, fraction: float):
     n = int(round(fraction * len(situations)))
     for i, (combo, sentence) in enumerate(situations[:n]):
         learner.partial_fit(f"s{i}", V.perfect_percepts(combo), text=sentence.text)
-    hits = {m: [0, 0] for m in V.MODALITIES}
-    for combo, sentence in situations[n:]:
-        got = {g["token"]: g["percept"] for g in learner.interpret(text=sentence.text)["grounded"]}
-        for token, concept in zip(sentence.tokens, V.sentence_concepts(sentence.tokens)):
-            if concept == V.AUXILIARY:
-                continue
-            parts = [token] if token in got else token.split()
-            hits[concept[0]][1] += 1
-            hits[concept[0]][0] += all(got.get(w) == V.percept_of(concept) for w in parts)
+    accuracy = V.held_out_accuracy(lambda text: learner.interpret(text=text), situations[n:])
     m = learner.mappings()
-    return V.correct_mappings(m), m["auxiliary"], {k: h / t if t else None for k, (h, t) in hits.items()}
+    return V.correct_mappings(m), m["auxiliary"], accuracy
 
 
 def main() -> None:

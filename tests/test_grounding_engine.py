@@ -23,19 +23,7 @@ def run(mode: str, seed: int, fraction: float = 1.0, use_tokens: bool = False):
     for i, (combo, sentence) in enumerate(situations[:n]):
         kwargs = {"tokens": sentence.tokens} if use_tokens else {"text": sentence.text}
         assert learner.partial_fit(f"s{i}", V.perfect_percepts(combo), **kwargs)
-    hits = {m: [0, 0] for m in V.MODALITIES}
-    for combo, sentence in situations[n:]:
-        result = learner.interpret(text=sentence.text)
-        got = {g["token"]: g["percept"] for g in result["grounded"]}
-        for token, concept in zip(sentence.tokens, V.sentence_concepts(sentence.tokens)):
-            if concept == V.AUXILIARY:
-                continue
-            # a phrase heard too rarely to be learned is read word by word: right only if every
-            # one of its words grounds in the phrase's percept
-            parts = [token] if token in got else token.split()
-            hits[concept[0]][1] += 1
-            hits[concept[0]][0] += all(got.get(w) == V.percept_of(concept) for w in parts)
-    accuracy = {m: h / t if t else float("nan") for m, (h, t) in hits.items()}
+    accuracy = V.held_out_accuracy(lambda text: learner.interpret(text=text), situations[n:])
     return learner.mappings(), accuracy
 
 

@@ -61,6 +61,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.cluster.hierarchy import DisjointSet
 from scipy.spatial.distance import pdist, squareform
 
 # DBSCAN needs eps > 0; "below every link" for identical points.
@@ -221,30 +222,20 @@ def _merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarray,
             min_size: int) -> tuple[list[int], list[tuple[int, int, int]]]:
     """Walk the MST edges in ``order``: the positions of the cluster merges (an edge joining two
     groups of at least ``min_size`` points) and every union ``(position, root, absorbed root)``."""
-    parent = np.arange(n)
-    size = np.ones(n, dtype=np.int64)
-
-    def find(a: int) -> int:
-        root = a
-        while parent[root] != root:
-            root = parent[root]
-        while parent[a] != root:
-            parent[a], a = root, parent[a]
-        return root
-
+    groups = DisjointSet(range(n))
     merge_pos = []
     steps = []
     for pos, e in enumerate(order):
-        ra, rb = find(int(rows[e])), find(int(cols[e]))
+        a, b = int(rows[e]), int(cols[e])
+        ra, rb = groups[a], groups[b]
         if ra == rb:
             continue
-        if size[ra] >= min_size and size[rb] >= min_size and pos > 0:
+        if groups.subset_size(ra) >= min_size and groups.subset_size(rb) >= min_size and pos > 0:
             merge_pos.append(pos)
-        if size[ra] < size[rb]:
+        groups.merge(ra, rb)
+        if groups[ra] != ra:
             ra, rb = rb, ra
         steps.append((pos, ra, rb))
-        parent[rb] = ra
-        size[ra] += size[rb]
     return merge_pos, steps
 
 

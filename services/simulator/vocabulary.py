@@ -20,7 +20,7 @@ to ``AUXILIARY``. "Perfect percepts" name a concept by its index in its modality
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -184,3 +184,35 @@ def correct_mappings(mappings: dict) -> int:
             entry = mappings["words"].get(word)
             n += entry is not None and word not in aux and entry["percept"] == percept_of(concept)
     return n
+
+
+def held_out_accuracy(interpret: Callable[[str], dict],
+                      situations: Iterable[tuple[Combination, Sentence]]) -> dict[str, float]:
+    """Per modality, the share of the held-out sentences' content words grounded in their concept's
+    perfect percept.
+
+    Parameters
+    ----------
+    interpret : callable str -> dict
+        A learner's interpretation of a sentence's text (``{"grounded": [{"token", "percept"}, ...]}``,
+        as ``CrossSituationalLearner.interpret(text=...)`` answers).
+    situations : iterable of (Combination, Sentence)
+        The held-out situations.
+
+    Returns
+    -------
+    dict modality -> float
+        Correct over heard; NaN for a modality no held-out sentence names.
+    """
+    hits = {m: [0, 0] for m in MODALITIES}
+    for _, sentence in situations:
+        got = {g["token"]: g["percept"] for g in interpret(sentence.text)["grounded"]}
+        for token, concept in zip(sentence.tokens, sentence_concepts(sentence.tokens)):
+            if concept == AUXILIARY:
+                continue
+            # a phrase heard too rarely to be learned is read word by word: right only if every
+            # one of its words grounds in the phrase's percept
+            parts = [token] if token in got else token.split()
+            hits[concept[0]][1] += 1
+            hits[concept[0]][0] += all(got.get(w) == percept_of(concept) for w in parts)
+    return {m: h / t if t else float("nan") for m, (h, t) in hits.items()}
