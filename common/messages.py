@@ -4,6 +4,9 @@ Each type turns into a plain map with :meth:`to_wire` and back with :meth:`from_
 every field and raises :class:`~common.wire.ContractError` naming the first one that is wrong.
 :func:`encode` and :func:`decode` add the msgpack layer and the payload size limit.
 
+One module although it is long: the contract is one document, and a reader who asks "what may be on
+the wire, and what is refused" finds every message, bound and check here, in the contract's order.
+
 Arrays are numpy arrays in memory and packed arrays on the wire (see :mod:`common.wire`).
 """
 

@@ -11,6 +11,9 @@ The driver paces the robot by the system's own progress: it publishes a situatio
 grounding's ``grounding/updates`` count says it was learned, and publishes it again (services are
 idempotent per situation) when that takes longer than ``timeout`` seconds. So a service that
 crashes and is restarted by the launcher costs time, never a situation.
+
+One module although it is long: the driver, the evaluation against the scenario's truth and the
+report are the demo's three steps, and nothing else uses the evaluation.
 """
 
 from __future__ import annotations

@@ -12,6 +12,9 @@ exits while the stack runs is started again after a backoff (0.5 s, doubling up 
 0.5 s once it has stayed up for a minute); every restart is logged. ``stop()`` (and Ctrl-C or
 SIGTERM for ``groundling up``) sends SIGTERM to the services, then to the router, and SIGKILLs
 what has not exited after a grace period.
+
+One module although it is long: the supervisor (:class:`Supervised`), the stack that owns the
+processes and the command that runs it share one lifetime, which reads best in one place.
 """
 
 from __future__ import annotations

@@ -42,6 +42,10 @@ the next run reclusters everything and matches the clusters to the saved IDs
 by overlap, so IDs continue where they were, but the runs after it may differ
 from an uninterrupted run (a warning says so). A torn last record (a crash
 while appending) is dropped with a warning.
+
+One module although it is long: the four files depend on one another (the snapshot is checked
+against the IDs, the IDs against the log, the counters against ``published``), and the restart
+rule is only readable with all of them in view.
 """
 
 from __future__ import annotations

@@ -7,6 +7,9 @@ kept: ``x y z``, packed colour (``rgb`` as float or uint, ``rgba`` as uint),
 including fields with ``COUNT > 1`` (e.g. the ``vfh`` field of the files
 ``pcl_vfh_estimation`` writes). Padding fields named ``_`` are skipped.
 
+One module although it is long: a PCD file is one header and three encodings that share it; the
+reader and the writer are kept side by side so that every field layout is handled the same both ways.
+
 pypcd4 (the tests' independent reader) is not used for reading because it
 stores ``COUNT > 1`` fields of binary_compressed files in the wrong order
 (PCL stores each field point-major, pypcd4 reads it element-major) and its
