@@ -8,6 +8,8 @@ import os
 import sys
 from pathlib import Path
 
+from services.simulator.vocabulary import DEFAULT_VOCABULARY, VOCABULARIES
+
 
 def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="where summary.json, summary.md and the PNG figures go")
@@ -23,6 +25,9 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
                         help="processes rendering and perceiving the situations (one per CPU, at most 2)")
     parser.add_argument("--perfect-percepts", action="store_true",
                         help="also report the ablation: the grounding engine fed the true concepts (labels) as percepts")
+    parser.add_argument("--vocabulary", choices=sorted(VOCABULARIES), default=DEFAULT_VOCABULARY,
+                        help="the tutor's words: the reconstruction of the paper's table, the paper-faithful "
+                             "words with their uneven frequencies, or those with homonyms (docs/experiment.md)")
     parser.add_argument("--json", action="store_true", help="print summary.json on standard output")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -38,9 +43,10 @@ def run(name: str, args: argparse.Namespace) -> int:
     result = paper.run_experiment(args.orderings, args.seed, baseline=not args.no_baseline,
                                   use_marks=not args.automatic_split, progress=not args.quiet,
                                   workers=args.workers, perfect_percepts=args.perfect_percepts,
-                                  features_cache=args.features_cache)
+                                  features_cache=args.features_cache, vocabulary=args.vocabulary)
     summary = paper.summarize(result)
     summary["actions_split"] = "automatic" if args.automatic_split else "marks"
+    summary["vocabulary_name"] = args.vocabulary
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     (out / "summary.md").write_text(figures.markdown(summary))
     paths = figures.write_figures(summary, out)

@@ -478,16 +478,18 @@ def orderings(n_orderings: int, seed: int, n: int = 125) -> list[list[int]]:
 def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = True, use_marks: bool = True,
                    modes: Sequence[str] = ("refined", "paper"), progress: bool = True,
                    features: Sequence[SituationFeatures] | None = None, workers: int = 1,
-                   perfect_percepts: bool = False, features_cache=None) -> ExperimentResult:
+                   perfect_percepts: bool = False, features_cache=None,
+                   vocabulary: str = "reconstructed") -> ExperimentResult:
     """The paper's protocol (module doc). ``features`` may be passed to skip rendering/perception;
     else they are extracted, through :func:`cached_features` when ``features_cache`` names a directory.
 
     ``perfect_percepts`` adds the ablation :func:`run_perfect_percepts` as learner
-    ``"ablation-perfect-percepts"``.
+    ``"ablation-perfect-percepts"``. ``vocabulary`` names the tutor's words
+    (:data:`services.simulator.vocabulary.VOCABULARIES`; the scenes do not depend on it).
     """
     from tqdm import tqdm
 
-    scenario = Scenario(seed)
+    scenario = Scenario(seed, vocabulary=vocabulary)
     lexicon = scenario.lexicon()
     n = len(scenario)
     total = (0 if features is not None else n) + n_orderings * n + (n_orderings * 2 if baseline else 0)

@@ -59,6 +59,7 @@ import numpy as np
 from services.grounding import learner_state
 from services.grounding.counts import CooccurrenceCounts
 from services.grounding.lexicon import LexiconView
+from services.grounding.one_shot import ground_rare
 from services.grounding.records import Grounding, SituationRecord
 from services.grounding.strategies import STRATEGIES
 from services.grounding.tokens import raw_units
@@ -76,6 +77,7 @@ DEFAULTS: dict[str, dict] = {
         "max_candidates": 4,
         "null_word": 1.0,
         "realign_passes": 3,
+        "one_shot_max": 2,
     },
     "paper": {
         "aux_factor": 2.0,
@@ -126,6 +128,11 @@ class CrossSituationalLearner:
         new percept a meaning. Measured on the simulator's 10 orderings (docs/grounding.md): one
         ordering whose early action clusters were merged for 60 situations ended with three
         lift-up synonyms judged non-referential without it. 0 disables it.
+    one_shot_max : int, default 2
+        Refined mode: a word heard at most this many times is grounded by mutual exclusivity
+        (:mod:`services.grounding.one_shot`) instead of by its evidence: in the percept its
+        situations leave unexplained by the other words' groundings, or not at all when no single
+        percept is left. 0 disables it.
 
     Attributes
     ----------
@@ -146,6 +153,8 @@ class CrossSituationalLearner:
         self._counts = CooccurrenceCounts(int(self.params["phrase_min_count"]))
         self._strategy = STRATEGIES[mode](self._counts, self.params)
         self._situations: dict[str, SituationRecord] = {}
+        # unit -> the situations it was heard in, while it is heard at most one_shot_max times
+        self._heard_in: dict[int, list[SituationRecord]] = {}
         self._n_situations = 0
         self._grounding: Grounding | None = None
         # (the grounding it was made from, the LexiconView): valid while that grounding is
@@ -213,6 +222,7 @@ class CrossSituationalLearner:
         record = SituationRecord(raw, pids)
         self._strategy.learn(record)
         self._situations[situation] = record
+        self._note_rare(present, record)
         self._strategy.touch(present)
         self._n_situations += 1
         self._grounding = None
@@ -240,6 +250,21 @@ class CrossSituationalLearner:
         self._grounding = None
         return True
 
+    def _note_rare(self, present: list[int], record: SituationRecord) -> None:
+        """Keep the situations of the units heard at most ``one_shot_max`` times (one-shot words)."""
+        k = self._one_shot_max()
+        if k <= 0:
+            return
+        wo = self._counts.wo
+        for u in present:
+            if wo[u] <= k:
+                self._heard_in.setdefault(u, []).append(record)
+            else:
+                self._heard_in.pop(u, None)
+
+    def _one_shot_max(self) -> int:
+        return int(self.params["one_shot_max"]) if self.mode == "refined" else 0
+
     # ------------------------------------------------------------------ grounding
     def ground(self) -> None:
         """Recompute the selection now (``mappings`` and ``interpret`` do it lazily when needed)."""
@@ -258,9 +283,32 @@ class CrossSituationalLearner:
         aux = c.auxiliary_mask(self.params["aux_factor"]) & visible
         nonref = self._strategy.nonreferential_mask(visible) & ~aux
         content = visible & ~aux & ~nonref
-        w2p, rounds, p2w = self._strategy.select(content)
-        self._grounding = Grounding(w2p, rounds, p2w, aux, nonref, visible, phrases)
+        k = self._one_shot_max()
+        rare = content & (c.wo[:nw] <= k) if k > 0 else np.zeros(nw, dtype=bool)
+        w2p, rounds, p2w = self._strategy.select(content & ~rare)
+        confidence: dict[int, float] = {}
+        if rare.any():
+            w2p, confidence = ground_rare(np.flatnonzero(rare).tolist(), self._heard_in,
+                                          self._strategy.fresh_shares, len(c.percepts), w2p)
+            # a percept no frequent word names is named by its one-shot word (the most
+            # confident, then the first in name order)
+            ranks = c.ranks().unit_rank
+            for u in sorted(confidence, key=lambda u: (-confidence[u], ranks[u])):
+                p = w2p[u]
+                if p2w[p] < 0:
+                    p2w[p] = u
+        self._grounding = Grounding(w2p, rounds, p2w, aux, nonref, visible, phrases, confidence)
         return self._grounding
+
+    def _confidences(self, g: Grounding, us: np.ndarray, ps: np.ndarray, by: np.ndarray) -> list[float]:
+        """Confidence of the pairs ``(us[i], ps[i])``: score over ``by`` (``WO`` or ``PO``), and for a
+        one-shot word the share :func:`ground_rare` gave it."""
+        conf = (self._strategy.scores()[us, ps] / np.maximum(by, 1)).tolist()
+        if g.one_shot:
+            for i, u in enumerate(us.tolist()):
+                if u in g.one_shot:
+                    conf[i] = g.one_shot[u]
+        return conf
 
     def mappings(self) -> dict:
         """The current mappings.
@@ -275,18 +323,17 @@ class CrossSituationalLearner:
         """
         g = self._ground()
         c = self._counts
-        table = self._strategy.scores()
         names = c.display_names(g.phrases)
         us = np.flatnonzero(g.w2p >= 0)
         ps = g.w2p[us]
         counts = np.rint(c.wp[us, ps]).astype(np.int64).tolist()
-        conf = (table[us, ps] / np.maximum(c.wo[us], 1)).tolist()
+        conf = self._confidences(g, us, ps, c.wo[us])
         words = {names[u]: {"percept": c.percepts[p], "count": n, "confidence": f}
                  for u, p, n, f in zip(us.tolist(), ps.tolist(), counts, conf)}
         ps = np.flatnonzero(g.p2w >= 0)
         us = g.p2w[ps]
         counts = np.rint(c.wp[us, ps]).astype(np.int64).tolist()
-        conf = (table[us, ps] / np.maximum(c.po[ps], 1)).tolist()
+        conf = self._confidences(g, us, ps, c.po[ps])
         percepts = {c.percepts[p]: {"word": names[u], "count": n, "confidence": f}
                     for u, p, n, f in zip(us.tolist(), ps.tolist(), counts, conf)}
         auxiliary = sorted(c.unit_name(int(u)) for u in np.flatnonzero(g.auxiliary | g.nonreferential))
@@ -332,7 +379,7 @@ class CrossSituationalLearner:
         w2p = g.w2p.copy()
         us = np.flatnonzero(w2p >= 0)
         confidence = np.zeros(len(w2p))
-        confidence[us] = self._strategy.scores()[us, w2p[us]] / np.maximum(c.wo[us], 1)
+        confidence[us] = self._confidences(g, us, w2p[us], c.wo[us])
         view = LexiconView(
             mappings=self.mappings(), unit_index=dict(c.unit_index), multiword=c.multiword.copy(),
             phrases=g.phrases, names=names,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -88,6 +88,9 @@ class Grounding:
         Units heard and not a non-head member of a phrase.
     phrases : dict of int -> tuple of int
         Phrase head -> its units (:meth:`PhraseLearner.chains`).
+    one_shot : dict of int -> float
+        The units grounded by mutual exclusivity (:mod:`services.grounding.one_shot`) -> their
+        confidence.
     """
 
     w2p: np.ndarray
@@ -97,3 +100,4 @@ class Grounding:
     nonreferential: np.ndarray
     visible: np.ndarray
     phrases: dict
+    one_shot: dict = field(default_factory=dict)

@@ -74,6 +74,10 @@ class Strategy(ABC):
         """The table of pair scores, float (unit_capacity, percept_capacity): the confidence of
         a pair is its score over ``WO`` (or ``PO``)."""
 
+    def fresh_shares(self, unit: int, record: SituationRecord) -> tuple[np.ndarray, np.ndarray]:
+        """The shares a new word would get of the situation's percepts (refined mode only)."""
+        raise NotImplementedError("one-shot words are a refined-mode rule")
+
     def nonreferential_mask(self, visible: np.ndarray) -> np.ndarray:
         """Words judged to refer to nothing, bool (n_units,)."""
         return np.zeros(len(self.counts.units), dtype=bool)
@@ -245,6 +249,33 @@ class RefinedStrategy(Strategy):
         self.ev[np.ix_(units, p)] += a
         self.ev_row[units] += a.sum(axis=1)
         return Contribution(units, a, an)
+
+    def fresh_shares(self, unit: int, record: SituationRecord) -> tuple[np.ndarray, np.ndarray]:
+        """The share of each of the situation's percepts that ``unit`` would get now if it had no
+        evidence yet, against the other (non-auxiliary) words of the situation and the null word
+        with their current evidence (:mod:`services.grounding.one_shot`).
+
+        Returns
+        -------
+        percepts : ndarray of int, shape (k,)
+        shares : ndarray of float, shape (k,)
+        """
+        p = np.asarray(record.percepts, dtype=np.int64)
+        if not len(p):
+            return p, np.zeros(0)
+        c = self.counts
+        _, head_of = c.phrases.chains()
+        aux = c.auxiliary_mask(self.params["aux_factor"])
+        head = head_of.get(unit, unit)
+        others = [u for u in dict.fromkeys(head_of.get(v, v) for v in record.raw) if u != head and not aux[u]]
+        lam = float(self.params["smoothing"])
+        beta = max(len(c.percepts), 1)
+        q0 = 1.0 / beta  # (0 + lam) / (0 + beta * lam): a word with no evidence
+        z = q0 + float(self.params["null_word"]) * (self.ev_null[p] + lam) / (self.ev_null_total + beta * lam)
+        if others:
+            h = np.asarray(others)
+            z = z + ((self.ev[np.ix_(h, p)] + lam) / (self.ev_row[h, None] + beta * lam)).sum(axis=0)
+        return p, q0 / z
 
     def _remove_evidence(self, pids: list[int], contribution: Contribution | None) -> None:
         if contribution is None:

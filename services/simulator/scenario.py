@@ -112,11 +112,16 @@ def concept_name(concept: tuple[str, str | None]) -> str:
     return AUXILIARY if concept == vocabulary.AUXILIARY else f"{concept[0]}:{concept[1]}"
 
 
-def _utterance(shape: str, color: str, action: str, seed: int, index: int):
-    """Text, units and unit concepts of one instruction, from the paper's vocabulary."""
+def _utterance(shape: str, color: str, action: str, seed: int, index: int, fill: dict[str, str] | None = None):
+    """Text, units and unit concepts of one instruction: the frame drawn from the situation's own
+    stream, the words those of ``fill`` (slot -> word) or else drawn from it too."""
     own_seed = int(np.random.SeedSequence([seed, index, _UTTERANCE]).generate_state(1)[0])
-    sentence = vocabulary.SentenceGenerator(own_seed).sentence(vocabulary.Combination(shape, color, action))
-    concepts = tuple(concept_name(c) for c in vocabulary.sentence_concepts(sentence.tokens))
+    combination = vocabulary.Combination(shape, color, action)
+    sentence = vocabulary.SentenceGenerator(own_seed).sentence(combination, fill)
+    # each unit means its slot's concept (a homonym means what its slot says here)
+    slot_concepts = dict(combination.concepts())
+    concepts = tuple(concept_name((slot, slot_concepts[slot]) if slot in slot_concepts else vocabulary.AUXILIARY)
+                     for slot in sentence.slots)
     return sentence.text, tuple(sentence.tokens), concepts
 
 
@@ -130,15 +135,29 @@ class Scenario:
         Fixes the order, every scene, trajectory and instruction.
     prefix : str, optional
         Situation ID prefix; default ``f"sim{seed}-"``.
+    vocabulary : str, default "reconstructed"
+        The tutor's words (:data:`services.simulator.vocabulary.VOCABULARIES`); scenes and
+        trajectories do not depend on it.
     """
 
     seed: int = 0
     prefix: str | None = None
+    vocabulary: str = vocabulary.DEFAULT_VOCABULARY
     _cache: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self):
         if self.prefix is None:
             self.prefix = f"sim{self.seed}-"
+        if self.vocabulary not in vocabulary.VOCABULARIES:
+            raise ValueError(f"unknown vocabulary {self.vocabulary!r}; one of {sorted(vocabulary.VOCABULARIES)}")
+
+    @cached_property
+    def _fills(self) -> list[dict[str, str]] | None:
+        """Each situation's words when the vocabulary fixes their counts (else None: drawn per situation)."""
+        vocab = vocabulary.VOCABULARIES[self.vocabulary]
+        if not vocab.counted:
+            return None
+        return vocab.assign([vocabulary.Combination(*c) for c in self.order], self.seed)
 
     @cached_property
     def order(self) -> list[tuple[str, str, str]]:
@@ -155,7 +174,8 @@ class Scenario:
             raise IndexError(index)
         if index not in self._cache:
             shape, color, action = self.order[index]
-            text, units, concepts = _utterance(shape, color, action, self.seed, index)
+            fill = None if self._fills is None else self._fills[index]
+            text, units, concepts = _utterance(shape, color, action, self.seed, index, fill)
             self._cache[index] = Situation(
                 situation=f"{self.prefix}{index:03d}",
                 index=index,
@@ -174,10 +194,28 @@ class Scenario:
         return (self[i] for i in range(len(self)))
 
     def lexicon(self) -> dict[str, str]:
-        """Every word unit that occurs in the scenario -> its concept."""
-        out: dict[str, str] = {}
+        """Every word unit that occurs in the scenario -> its concept (a homonym: its first
+        sense in concept order; all of them are in :meth:`senses`)."""
+        return {w: cs[0] for w, cs in self.senses().items()}
+
+    def senses(self) -> dict[str, tuple[str, ...]]:
+        """Every word unit that occurs in the scenario -> the concepts it is said for, in the
+        vocabulary's concept order (more than one for a homonym).
+
+        Raises
+        ------
+        ValueError
+            A unit is said for two concepts and the vocabulary has no such homonym.
+        """
+        known = vocabulary.VOCABULARIES[self.vocabulary].senses()
+        said: dict[str, set[str]] = {}
         for sit in self:
             for unit, concept in zip(sit.units, sit.concepts):
-                if out.setdefault(unit, concept) != concept:
-                    raise ValueError(f"unit {unit!r} names two concepts: {out[unit]!r} and {concept!r}")
+                said.setdefault(unit, set()).add(concept)
+        out = {}
+        for unit, concepts in said.items():
+            order = [concept_name(c) for c in known.get(unit, ())]
+            if len(concepts) > 1 and not concepts <= set(order):
+                raise ValueError(f"unit {unit!r} names two concepts: {sorted(concepts)}")
+            out[unit] = tuple(sorted(concepts, key=lambda c: order.index(c) if c in order else len(order)))
         return out

@@ -12,6 +12,12 @@ words (shape 16, colour 12, action 15) plus the two auxiliary words "the" and "p
 multiword units ("lift up", "coca cola", "toy car") whose words never occur apart, so that the
 learner has phrases to discover. No word belongs to two concepts.
 
+That reconstruction is the default (``"reconstructed"``). :data:`VOCABULARIES` also holds the
+paper-faithful one (``"paper"``: five synonyms per shape, among them the words the paper names,
+and fixed uneven word frequencies, "coffee" and "sweets" heard once in the 125 situations) and the
+same with homonyms (``"homonyms"``: "chocolate", "lemon" and "milk" name a colour and a shape).
+:meth:`Vocabulary.assign` gives every situation of a scenario its words.
+
 Concepts are ``(modality, name)`` pairs such as ``("shape", "bottle")``; the auxiliary words map
 to ``AUXILIARY``. "Perfect percepts" name a concept by its index in its modality's list
 (``"shape:0"`` is the bottle), the form the clustering stage publishes.
@@ -21,7 +27,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -114,10 +120,12 @@ def perfect_percepts(combination: Combination) -> list[str]:
 
 @dataclass(frozen=True)
 class Sentence:
-    """A generated instruction: its text and its units (multiword synonyms kept as one unit)."""
+    """A generated instruction: its text, its units (multiword synonyms kept as one unit) and the
+    frame slot of each unit (``"action"``, ``"the"``, ``"color"``, ...)."""
 
     text: str
     tokens: tuple[str, ...]
+    slots: tuple[str, ...] = ()
 
 
 class SentenceGenerator:
@@ -141,16 +149,18 @@ class SentenceGenerator:
         words = SYNONYMS[concept]
         return words[int(self._rng.integers(len(words)))]
 
-    def sentence(self, combination: Combination) -> Sentence:
-        """An instruction describing ``combination``, words drawn at random."""
+    def sentence(self, combination: Combination, fill: dict[str, str] | None = None) -> Sentence:
+        """An instruction describing ``combination``: the frame drawn at random, and the words of
+        ``fill`` (slot -> word, :meth:`Vocabulary.assign`) or else drawn at random."""
         frame = FRAMES[1] if self._rng.random() < self.please_probability else FRAMES[0]
-        fill = {
-            "shape": self.synonym(("shape", combination.shape)),
-            "color": self.synonym(("color", combination.color)),
-            "action": self.synonym(("action", combination.action)),
-        }
+        if fill is None:
+            fill = {
+                "shape": self.synonym(("shape", combination.shape)),
+                "color": self.synonym(("color", combination.color)),
+                "action": self.synonym(("action", combination.action)),
+            }
         tokens = tuple(fill.get(slot, slot) for slot in frame)
-        return Sentence(text=" ".join(tokens), tokens=tokens)
+        return Sentence(text=" ".join(tokens), tokens=tokens, slots=frame)
 
     def permutation(self, n: int) -> list[int]:
         """A random ordering of ``range(n)`` from this generator."""
@@ -169,6 +179,122 @@ def sentence_concepts(tokens: Sequence[str]) -> list[tuple[str, str | None]]:
     """The ground-truth meaning of each unit of a generated sentence."""
     truth = ground_truth()
     return [truth[t] for t in tokens]
+
+
+#: Paper-faithful synonyms with how often each is said among the 25 situations of its concept
+#: (Roesler 2020 names coca cola and lemonade for the bottle, coffee for the cup, sweets for the
+#: box, bmw for the toy car and narnia for the book; the others are chosen here). Uneven on
+#: purpose: "coffee" and "sweets" are said once in the 125 situations, every other shape word at
+#: least 4 times, every colour and action word at least 6 times.
+PAPER_WORDS: dict[tuple[str, str], tuple[tuple[str, int], ...]] = {
+    ("shape", "bottle"): (("bottle", 7), ("coca cola", 6), ("lemonade", 4), ("soda", 4), ("water", 4)),
+    ("shape", "cup"): (("cup", 10), ("mug", 6), ("tea", 4), ("glass", 4), ("coffee", 1)),
+    ("shape", "box"): (("box", 10), ("carton", 6), ("package", 4), ("chocolates", 4), ("sweets", 1)),
+    ("shape", "toy car"): (("toy car", 8), ("bmw", 5), ("vehicle", 4), ("automobile", 4), ("racer", 4)),
+    ("shape", "book"): (("book", 8), ("narnia", 5), ("novel", 4), ("notebook", 4), ("story", 4)),
+    ("color", "yellow"): (("yellow", 17), ("golden", 8)),
+    ("color", "pink"): (("pink", 18), ("rose", 7)),
+    ("color", "brown"): (("brown", 25),),
+    ("color", "red"): (("red", 16), ("crimson", 9)),
+    ("color", "white"): (("white", 25),),
+    ("action", "lift up"): (("lift up", 17), ("raise", 8)),
+    ("action", "grab"): (("grab", 15), ("take", 10)),
+    ("action", "push"): (("push", 18), ("shove", 7)),
+    ("action", "pull"): (("pull", 16), ("drag", 9)),
+    ("action", "move"): (("move", 19), ("shift", 6)),
+}
+
+#: The paper-faithful words with three homonyms, each naming a colour and a shape: "chocolate"
+#: (brown; the box, for "chocolates"), "lemon" (yellow, for "golden"; the bottle, for "lemonade"),
+#: "milk" (white; the cup, for "tea"). The frequencies stay those of :data:`PAPER_WORDS`.
+HOMONYM_WORDS: dict[tuple[str, str], tuple[tuple[str, int], ...]] = {
+    **PAPER_WORDS,
+    ("shape", "bottle"): (("bottle", 7), ("coca cola", 6), ("lemon", 4), ("soda", 4), ("water", 4)),
+    ("shape", "cup"): (("cup", 10), ("mug", 6), ("milk", 4), ("glass", 4), ("coffee", 1)),
+    ("shape", "box"): (("box", 10), ("carton", 6), ("package", 4), ("chocolate", 4), ("sweets", 1)),
+    ("color", "yellow"): (("yellow", 17), ("lemon", 8)),
+    ("color", "brown"): (("brown", 17), ("chocolate", 8)),
+    ("color", "white"): (("white", 17), ("milk", 8)),
+}
+
+
+@dataclass(frozen=True)
+class Vocabulary:
+    """A tutor's vocabulary: the words of every concept and how they are drawn.
+
+    Parameters
+    ----------
+    name : str
+    words : dict of concept -> tuple of (word, count)
+        A concept's words; ``count`` is how many of the concept's situations use the word (the
+        counts of a concept sum to its number of situations, 25 in the 125-situation scenario),
+        or None for every word: each situation draws one uniformly (:class:`SentenceGenerator`).
+    """
+
+    name: str
+    words: dict[tuple[str, str], tuple[tuple[str, int | None], ...]] = field(repr=False)
+
+    @property
+    def counted(self) -> bool:
+        """Whether the words' frequencies are fixed (else drawn uniformly per situation)."""
+        return all(n is not None for ws in self.words.values() for _, n in ws)
+
+    def senses(self) -> dict[str, tuple[tuple[str, str | None], ...]]:
+        """Every word -> the concepts it names, in concept order (two or more for a homonym);
+        auxiliary words -> ``(AUXILIARY,)``."""
+        out: dict[str, tuple] = {}
+        for concept, words in self.words.items():
+            for word, _ in words:
+                out[word] = out.get(word, ()) + (concept,)
+        for word in AUXILIARY_WORDS:
+            out[word] = (AUXILIARY,)
+        return out
+
+    def homonyms(self) -> list[str]:
+        """The words that name more than one concept."""
+        return [w for w, cs in self.senses().items() if len(cs) > 1]
+
+    def assign(self, combos: Sequence[Combination], seed: int) -> list[dict[str, str]]:
+        """The words of every situation of a scenario whose word counts are fixed.
+
+        Parameters
+        ----------
+        combos : sequence of Combination
+            The scenario's situations in presentation order.
+        seed : int
+            Which situation of a concept gets which of its words (a seeded shuffle of the
+            concept's words, each repeated ``count`` times).
+
+        Returns
+        -------
+        fills : list of dict
+            Per situation, slot (``"shape"``, ``"color"``, ``"action"``) -> word.
+
+        Raises
+        ------
+        ValueError
+            The counts of a concept do not add up to its number of situations.
+        """
+        fills: list[dict[str, str]] = [{} for _ in combos]
+        for k, (concept, words) in enumerate(self.words.items()):
+            modality, name = concept
+            where = [i for i, c in enumerate(combos) if getattr(c, modality) == name]
+            pool = [w for w, n in words for _ in range(int(n))]
+            if len(pool) != len(where):
+                raise ValueError(f"{self.name}: the words of {concept} are counted {len(pool)} times "
+                                 f"for {len(where)} situations")
+            order = np.random.default_rng([seed, 7, k]).permutation(len(pool))
+            for i, j in zip(where, order):
+                fills[i][modality] = pool[int(j)]
+        return fills
+
+
+VOCABULARIES: dict[str, Vocabulary] = {
+    "reconstructed": Vocabulary("reconstructed", {c: tuple((w, None) for w in ws) for c, ws in SYNONYMS.items()}),
+    "paper": Vocabulary("paper", PAPER_WORDS),
+    "homonyms": Vocabulary("homonyms", HOMONYM_WORDS),
+}
+DEFAULT_VOCABULARY = "reconstructed"
 
 
 def correct_mappings(mappings: dict) -> int:
