@@ -415,7 +415,7 @@ class PerceptClusters(Message):
                    percepts=_percept_list(_req(d, "percepts"), "percepts"), relabeled=relabeled)
 
 
-def _entry_map(v: Any, name: str, target: str) -> dict[str, dict]:
+def _entry_map(v: Any, name: str, target: str, *, senses: bool = False) -> dict[str, dict]:
     if not isinstance(v, dict):
         raise ContractError(name, "expected a map")
     out = {}
@@ -424,16 +424,43 @@ def _entry_map(v: Any, name: str, target: str) -> dict[str, dict]:
         if not isinstance(e, dict):
             raise ContractError(where, "expected a map")
         try:
-            out[k] = {target: _str(e, target), "count": _int(e, "count", minimum=0),
-                      "confidence": _float(e, "confidence")}
+            entry = {target: _str(e, target), "count": _int(e, "count", minimum=0),
+                     "confidence": _float(e, "confidence")}
+            if senses and e.get("senses") is not None:
+                entry["senses"] = _senses(e["senses"], entry)
         except ContractError as exc:
             raise ContractError(f"{where}.{exc.field}", exc.reason) from None
+        out[k] = entry
+    return out
+
+
+def _senses(v: Any, first: dict) -> list[dict]:
+    """A word's ``senses``: a non-empty list of ``{"percept", "count", "confidence"}`` whose first
+    entry is the word's ``percept`` (an answer of version 1 has none; its entries decode without
+    the key)."""
+    if not isinstance(v, list) or not v:
+        raise ContractError("senses", "expected a non-empty list")
+    out = []
+    for i, e in enumerate(v):
+        if not isinstance(e, dict):
+            raise ContractError(f"senses[{i}]", "expected a map")
+        try:
+            out.append({"percept": _str(e, "percept"), "count": _int(e, "count", minimum=0),
+                        "confidence": _float(e, "confidence")})
+        except ContractError as exc:
+            raise ContractError(f"senses[{i}].{exc.field}", exc.reason) from None
+    if out[0]["percept"] != first["percept"]:
+        raise ContractError("senses", f"the first sense is {out[0]['percept']!r}, not the word's percept "
+                                      f"{first['percept']!r}")
+    if len({s["percept"] for s in out}) != len(out):
+        raise ContractError("senses", "a percept is listed twice")
     return out
 
 
 @dataclass
 class Mappings(Message):
-    """The learned lexicon: word -> percept and percept -> word, with counts and confidences."""
+    """The learned lexicon: word -> percept (and every sense of a homonym, ``senses``) and
+    percept -> word, with counts and confidences."""
 
     situations: int
     words: dict[str, dict] = field(default_factory=dict)
@@ -448,7 +475,7 @@ class Mappings(Message):
     @classmethod
     def from_wire(cls, d: dict) -> Mappings:
         return cls(situations=_int(d, "situations", minimum=0),
-                   words=_entry_map(d.get("words", {}), "words", "percept"),
+                   words=_entry_map(d.get("words", {}), "words", "percept", senses=True),
                    percepts=_entry_map(d.get("percepts", {}), "percepts", "word"),
                    auxiliary=_str_list(d.get("auxiliary", []), "auxiliary"),
                    phrases=_str_list(d.get("phrases", []), "phrases"))

@@ -189,11 +189,14 @@ def majority_concepts(percepts: dict[str, Sequence[str]], truth: dict[str, dict[
     return {p: sorted(c.items(), key=lambda kv: (-kv[1], kv[0]))[0][0] for p, c in votes.items()}
 
 
-def score_mappings(mappings: dict, majority: dict[str, str], lexicon: dict[str, str]) -> tuple[int, int]:
-    """(correct, false) mappings of the vocabulary ``lexicon`` (word -> concept); see the module doc."""
+def score_mappings(mappings: dict, majority: dict[str, str], lexicon: dict[str, str],
+                   senses: dict[str, tuple[str, ...]] | None = None) -> tuple[int, int]:
+    """(correct, false) mappings of the vocabulary ``lexicon`` (word -> concept); see the module doc.
+    A homonym of ``senses`` (word -> its concepts) is right when its first sense is any of them."""
     words, auxiliary = mappings.get("words", {}), set(mappings.get("auxiliary", []))
     correct = false = 0
     for word, concept in lexicon.items():
+        own = (senses or {}).get(word, (concept,))
         if concept == AUXILIARY:
             if word in auxiliary:
                 correct += 1
@@ -202,11 +205,39 @@ def score_mappings(mappings: dict, majority: dict[str, str], lexicon: dict[str, 
         elif word in auxiliary:
             false += 1
         elif word in words:
-            if majority.get(words[word]["percept"]) == concept:
+            if majority.get(words[word]["percept"]) in own:
                 correct += 1
             else:
                 false += 1
     return correct, false
+
+
+def score_senses(mappings: dict, majority: dict[str, str], senses: dict[str, tuple[str, ...]]) -> dict:
+    """Homonyms against the words' true concepts.
+
+    Returns
+    -------
+    score : dict
+        ``homonyms`` (words of more than one concept), ``complete`` (those with a sense of every
+        one of their concepts), ``false_senses`` (senses, of any word, whose percept's majority
+        concept is none of the word's), ``words_with_more_senses`` (non-homonyms with more than
+        one sense, their percepts all of the word's concept: e.g. a concept split over two
+        clusters).
+    """
+    words = mappings.get("words", {})
+    homonyms = [w for w, cs in senses.items() if len(cs) > 1]
+    complete = false = extra = 0
+    for word, concepts in senses.items():
+        entry = words.get(word)
+        if entry is None:
+            continue
+        got = [majority.get(s["percept"]) for s in entry.get("senses", [entry])]
+        false += sum(g not in concepts for g in got)
+        if len(concepts) > 1:
+            complete += set(concepts) <= set(got)
+        elif len(got) > 1 and all(g in concepts for g in got):
+            extra += 1
+    return {"homonyms": len(homonyms), "complete": complete, "false_senses": false, "words_with_more_senses": extra}
 
 
 def modality_of(concept: str) -> str:
@@ -265,6 +296,7 @@ class SplitResult:
     false_mappings: int
     test: HeldOutScore
     train_occurrences: Counter
+    senses: dict = field(default_factory=dict)  # score_senses, when the vocabulary has homonyms
 
 
 @dataclass
@@ -320,7 +352,8 @@ def _occurrences(situations: Sequence[Situation]) -> Counter:
 
 def run_proposed(scenario: Scenario, features: Sequence[SituationFeatures], order: Sequence[int],
                  lexicon: dict[str, str], modes: Sequence[str] = ("refined", "paper"),
-                 progress: Callable[[int], None] | None = None) -> OrderingResult:
+                 progress: Callable[[int], None] | None = None,
+                 senses: dict[str, tuple[str, ...]] | None = None) -> OrderingResult:
     """Learn the situations in ``order`` online; score after each, and the two splits.
 
     ``modes`` are grounding-engine modes run side by side on the same percept stream; the first
@@ -357,7 +390,8 @@ def run_proposed(scenario: Scenario, features: Sequence[SituationFeatures], orde
             for learner in learners.values():
                 learner.partial_fit(sit.situation, result.percepts, text=sit.text)
         majority = majority_concepts(percepts, truth)
-        correct_curve[step], false_curve[step] = score_mappings(learners[modes[0]].mappings(), majority, lexicon)
+        correct_curve[step], false_curve[step] = score_mappings(learners[modes[0]].mappings(), majority, lexicon,
+                                                                senses)
         done = step + 1
         if done in (n_train, n):
             split = "60/40" if done == n_train else "all"
@@ -370,9 +404,10 @@ def run_proposed(scenario: Scenario, features: Sequence[SituationFeatures], orde
             else:
                 testers, observed, test_majority = learners, percepts, majority
             for m, learner in learners.items():
-                c, f = score_mappings(learner.mappings(), majority, lexicon)
+                c, f = score_mappings(learner.mappings(), majority, lexicon, senses)
                 splits[names[m]][split] = SplitResult(
-                    c, f, _test_proposed(testers[m], tested, test_majority, observed), _occurrences(learned))
+                    c, f, _test_proposed(testers[m], tested, test_majority, observed), _occurrences(learned),
+                    score_senses(learner.mappings(), majority, senses) if senses else {})
         if progress:
             progress(1)
     seconds = (time.perf_counter() - t0) / n
@@ -491,6 +526,8 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
 
     scenario = Scenario(seed, vocabulary=vocabulary)
     lexicon = scenario.lexicon()
+    senses = scenario.senses()
+    senses = senses if any(len(cs) > 1 for cs in senses.values()) else None
     n = len(scenario)
     total = (0 if features is not None else n) + n_orderings * n + (n_orderings * 2 if baseline else 0)
     seconds = {}
@@ -508,7 +545,7 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
         results = []
         for k, order in enumerate(orderings(n_orderings, seed, n)):
             bar.set_postfix_str(f"proposed, ordering {k + 1}/{n_orderings}")
-            result = run_proposed(scenario, features, order, lexicon, modes, progress=bar.update)
+            result = run_proposed(scenario, features, order, lexicon, modes, progress=bar.update, senses=senses)
             if perfect_percepts:
                 result.splits["ablation-perfect-percepts"] = run_perfect_percepts(scenario, order, lexicon, modes[0])
             results.append(result)
@@ -548,6 +585,8 @@ def _split_summary(results: Sequence[SplitResult]) -> dict:
             w: float(np.mean([r.train_occurrences[w] for r in results])) for w in
             sorted(set().union(*[r.train_occurrences for r in results]))},
         "correct_mappings_per_ordering": [int(x) for x in correct],
+        **({"senses": {k: float(np.mean([r.senses[k] for r in results])) for k in results[0].senses}}
+           if results and results[0].senses else {}),
     }
 
 

@@ -123,6 +123,28 @@ def test_version_2_messages_with_their_optional_fields_decode():
                       "auxiliary": ["the"], "phrases": ["coca cola"]})
     m = decode(Mappings, mappings)
     assert m.words["coke"]["percept"] == "shape:1" and m.percepts["shape:1"]["word"] == "coke"
+    assert [x["percept"] for x in m.words["coke"]["senses"]] == ["shape:1", "color:2"]
+
+
+@pytest.mark.parametrize("senses, field", [
+    ([], "words.coke.senses"),
+    ("shape:1", "words.coke.senses"),
+    ([{"percept": "color:2", "count": 1, "confidence": 0.5}], "words.coke.senses"),
+    ([{"percept": "shape:1", "count": 3, "confidence": 0.75}, {"percept": "shape:1", "count": 1, "confidence": 0.1}],
+     "words.coke.senses"),
+    ([{"percept": "shape:1", "count": -1, "confidence": 0.75}], "words.coke.senses[0].count"),
+    ([{"percept": "shape:1", "count": 3}], "words.coke.senses[0].confidence"),
+])
+def test_bad_senses_are_refused_naming_the_field(senses, field):
+    entry = {"percept": "shape:1", "count": 3, "confidence": 0.75, "senses": senses}
+    with pytest.raises(ContractError) as err:
+        decode(Mappings, packb({"situations": 3, "words": {"coke": entry}}))
+    assert err.value.field == field
+
+
+def test_mappings_without_senses_still_decode():
+    m = decode(Mappings, packb({"situations": 1, "words": {"coke": {"percept": "shape:1", "count": 1, "confidence": 1.0}}}))
+    assert m.words["coke"] == {"percept": "shape:1", "count": 1, "confidence": 1.0}
     interpretation = packb({"tokens": ["lift up", "the", "coke"],
                             "grounded": [{"token": "lift up", "percept": "action:2", "auxiliary": False, "confidence": 0.9},
                                          {"token": "the", "percept": None, "auxiliary": True, "confidence": 1.0},

@@ -282,7 +282,8 @@ def test_mappings_and_interpretation_shapes():
     assert m["situations"] == 125
     assert set(m) == {"situations", "words", "percepts", "auxiliary", "phrases"}
     for entry in m["words"].values():
-        assert set(entry) == {"percept", "count", "confidence"} and 0 <= entry["confidence"] <= 1
+        assert set(entry) == {"percept", "count", "confidence", "senses"} and 0 <= entry["confidence"] <= 1
+        assert entry["senses"] == [{k: entry[k] for k in ("percept", "count", "confidence")}]
     assert len(m["percepts"]) == 15
     for p, entry in m["percepts"].items():
         assert TRUTH[entry["word"]] == V.concept_of_percept(p)

@@ -65,9 +65,9 @@ def correct(learner: CrossSituationalLearner, lexicon: dict[str, str]) -> set[st
 
 
 def test_paper_vocabulary_targets_with_perfect_percepts():
-    """Every word heard is grounded right in 9 of 10 orderings after all 125 (ordering 0 loses
-    "racer", heard 4 times, whose early evidence stays split with an action); at 60/40 every
-    word but the unheard ones."""
+    """Every word grounded right in every ordering after all 125 (ordering 0's "racer", heard 4
+    times, first grounded in an action by its early evidence, is put right by the senses rule:
+    the toy car was in view at each of its hearings); at 60/40 every word heard but at most one."""
     sc = Scenario(0, vocabulary="paper")
     lexicon = sc.lexicon()
     full, split = [], []
@@ -79,7 +79,7 @@ def test_paper_vocabulary_targets_with_perfect_percepts():
         assert results["60/40"].correct_mappings >= len(heard) - 1
         for m in ("shape", "color", "action"):
             assert results["60/40"].test.accuracy()[m] >= 0.9
-    assert sum(c == 45 for c in full) >= 9, full
+    assert full == [45] * 10, full
     assert np.mean(split) >= 44, split
 
 
@@ -159,3 +159,50 @@ def test_paper_mode_has_no_one_shot_rule():
     learner = CrossSituationalLearner("paper")
     learner.partial_fit("a", ["color:red", "shape:cup"], text="dax")
     assert learner.mappings()["words"]["dax"]["percept"] in ("color:red", "shape:cup")
+
+
+def test_further_sense_rule():
+    from services.grounding.senses import further_sense
+
+    # heard 3 times with its percept 0, twice without it, the box (5) in view both times
+    assert further_sense([[0, 1], [0, 2], [0, 3], [5, 1], [5, 2]], 0, 2) == (5, False)
+    assert further_sense([[0, 1], [5, 1]], 0, 2) == (-1, False)       # one hearing without it: too few
+    assert further_sense([[0], [5, 1], [6, 2]], 0, 2) == (-1, False)  # nothing in common
+    assert further_sense([[0], [5, 1], [5, 1]], 0, 2) == (-1, False)  # two in common: not one sense
+    assert further_sense([[0], [0, 1]], 0, 2) == (-1, False)          # always with its percept
+    # 5 in view at every hearing: it replaces the first sense
+    assert further_sense([[0, 5], [5, 1], [5, 2]], 0, 2) == (5, True)
+
+
+@pytest.mark.parametrize("vocabulary", ["homonyms", "paper", "reconstructed"])
+def test_homonyms_get_both_senses_and_no_other_word_gets_a_false_one(vocabulary):
+    for order in paper.orderings(3, 0):
+        learner, sc = learn(vocabulary, order, 125)
+        senses = sc.senses()
+        m = learner.mappings()
+        for word, entry in m["words"].items():
+            got = [s["percept"] for s in entry["senses"]]
+            assert got[0] == entry["percept"]
+            if word in senses:
+                assert set(got) <= set(senses[word]), (word, got)
+                if len(senses[word]) > 1:
+                    assert set(got) == set(senses[word]), (word, got)
+        if vocabulary == "homonyms":
+            assert {w for w, cs in senses.items() if len(cs) > 1} == {"chocolate", "lemon", "milk"}
+            # the synonyms of the homonyms' concepts still ground
+            assert correct(learner, {w: cs[0] for w, cs in senses.items() if len(cs) == 1}) == {
+                w for w, cs in senses.items() if len(cs) == 1}
+
+
+def test_senses_survive_the_state_and_follow_a_relabel():
+    order = paper.orderings(1, 0)[0]
+    a, sc = learn("homonyms", order, 125)
+    b = CrossSituationalLearner.from_state(msgpack.unpackb(msgpack.packb(a.get_state())))
+    assert b.mappings() == a.mappings()
+    entry = a.mappings()["words"]["chocolate"]
+    second = entry["senses"][1]["percept"]
+    # every situation with the second sense in view relabeled to a new percept: the sense moves
+    for i in order:
+        if second in sc[i].truth.values():
+            a.relabel(sc[i].situation, ["shape:new" if p == second else p for p in sc[i].truth.values()])
+    assert [s["percept"] for s in a.mappings()["words"]["chocolate"]["senses"]][1] == "shape:new"

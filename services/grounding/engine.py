@@ -60,6 +60,7 @@ from services.grounding import learner_state
 from services.grounding.counts import CooccurrenceCounts
 from services.grounding.lexicon import LexiconView
 from services.grounding.one_shot import ground_rare
+from services.grounding.senses import SenseCache
 from services.grounding.records import Grounding, SituationRecord
 from services.grounding.strategies import STRATEGIES
 from services.grounding.tokens import raw_units
@@ -78,6 +79,7 @@ DEFAULTS: dict[str, dict] = {
         "null_word": 1.0,
         "realign_passes": 3,
         "one_shot_max": 2,
+        "sense_min_count": 2,
     },
     "paper": {
         "aux_factor": 2.0,
@@ -133,6 +135,10 @@ class CrossSituationalLearner:
         (:mod:`services.grounding.one_shot`) instead of by its evidence: in the percept its
         situations leave unexplained by the other words' groundings, or not at all when no single
         percept is left. 0 disables it.
+    sense_min_count : int, default 2
+        Refined mode: a grounded word heard at least this many times without its percept, with
+        one and the same other percept in view every time, also means that percept (a homonym's
+        further sense, :mod:`services.grounding.senses`). 0 disables it.
 
     Attributes
     ----------
@@ -153,8 +159,9 @@ class CrossSituationalLearner:
         self._counts = CooccurrenceCounts(int(self.params["phrase_min_count"]))
         self._strategy = STRATEGIES[mode](self._counts, self.params)
         self._situations: dict[str, SituationRecord] = {}
-        # unit -> the situations it was heard in, while it is heard at most one_shot_max times
+        # unit -> the situations it was heard in (refined mode: one-shot words and senses)
         self._heard_in: dict[int, list[SituationRecord]] = {}
+        self._senses = SenseCache()
         self._n_situations = 0
         self._grounding: Grounding | None = None
         # (the grounding it was made from, the LexiconView): valid while that grounding is
@@ -222,7 +229,7 @@ class CrossSituationalLearner:
         record = SituationRecord(raw, pids)
         self._strategy.learn(record)
         self._situations[situation] = record
-        self._note_rare(present, record)
+        self._note_heard(present, record)
         self._strategy.touch(present)
         self._n_situations += 1
         self._grounding = None
@@ -247,20 +254,17 @@ class CrossSituationalLearner:
         self._counts.add(present, new)
         self._strategy.relabel(str(situation), record, new)
         self._strategy.touch(present)
+        self._senses.dirty.update(present)
         self._grounding = None
         return True
 
-    def _note_rare(self, present: list[int], record: SituationRecord) -> None:
-        """Keep the situations of the units heard at most ``one_shot_max`` times (one-shot words)."""
-        k = self._one_shot_max()
-        if k <= 0:
+    def _note_heard(self, present: list[int], record: SituationRecord) -> None:
+        """Keep the situations every unit was heard in (refined mode)."""
+        if self.mode != "refined":
             return
-        wo = self._counts.wo
         for u in present:
-            if wo[u] <= k:
-                self._heard_in.setdefault(u, []).append(record)
-            else:
-                self._heard_in.pop(u, None)
+            self._heard_in.setdefault(u, []).append(record)
+        self._senses.dirty.update(present)
 
     def _one_shot_max(self) -> int:
         return int(self.params["one_shot_max"]) if self.mode == "refined" else 0
@@ -297,7 +301,15 @@ class CrossSituationalLearner:
                 p = w2p[u]
                 if p2w[p] < 0:
                     p2w[p] = u
-        self._grounding = Grounding(w2p, rounds, p2w, aux, nonref, visible, phrases, confidence)
+        senses = {}
+        if self.mode == "refined" and int(self.params["sense_min_count"]) > 0:
+            senses, replaced = self._senses.senses(np.flatnonzero((w2p >= 0) & ~rare), w2p, self._heard_in,
+                                                   int(self.params["sense_min_count"]))
+            for u, p in replaced.items():
+                if p2w[w2p[u]] == u:
+                    p2w[w2p[u]] = -1
+                w2p[u] = p
+        self._grounding = Grounding(w2p, rounds, p2w, aux, nonref, visible, phrases, confidence, senses)
         return self._grounding
 
     def _confidences(self, g: Grounding, us: np.ndarray, ps: np.ndarray, by: np.ndarray) -> list[float]:
@@ -316,10 +328,12 @@ class CrossSituationalLearner:
         Returns
         -------
         mappings : dict
-            ``{"situations": int, "words": {word: {"percept", "count", "confidence"}},
+            ``{"situations": int, "words": {word: {"percept", "count", "confidence", "senses"}},
             "percepts": {percept: {"word", "count", "confidence"}}, "auxiliary": [...],
             "phrases": [...]}`` with ``count`` the word-percept co-occurrence count and
-            ``confidence`` in [0, 1]. Words carry their phrase form ("lift up").
+            ``confidence`` in [0, 1]. ``senses`` lists every percept the word is grounded in as
+            ``{"percept", "count", "confidence"}``, the first sense (``percept``) first: more than
+            one for a homonym. Words carry their phrase form ("lift up").
         """
         g = self._ground()
         c = self._counts
@@ -328,8 +342,13 @@ class CrossSituationalLearner:
         ps = g.w2p[us]
         counts = np.rint(c.wp[us, ps]).astype(np.int64).tolist()
         conf = self._confidences(g, us, ps, c.wo[us])
-        words = {names[u]: {"percept": c.percepts[p], "count": n, "confidence": f}
+        words = {names[u]: {"percept": c.percepts[p], "count": n, "confidence": f,
+                            "senses": [{"percept": c.percepts[p], "count": n, "confidence": f}]}
                  for u, p, n, f in zip(us.tolist(), ps.tolist(), counts, conf)}
+        table = self._strategy.scores()
+        for u, more in g.senses.items():
+            words[names[u]]["senses"] += [{"percept": c.percepts[p], "count": int(round(c.wp[u, p])),
+                                           "confidence": float(table[u, p] / max(c.wo[u], 1))} for p in more]
         ps = np.flatnonzero(g.p2w >= 0)
         us = g.p2w[ps]
         counts = np.rint(c.wp[us, ps]).astype(np.int64).tolist()

@@ -69,13 +69,8 @@ def set_state(learner, state: dict) -> None:
                     else np.zeros(len(pids)))
             record.contribution = Contribution(units, weights, null)
         learner._situations[str(name)] = record
-    learner._heard_in.clear()
-    k = learner._one_shot_max()
     for record in learner._situations.values():  # in learning order, as partial_fit kept them
-        if k > 0:
-            for u in dict.fromkeys(record.raw):
-                if c.wo[u] <= k:
-                    learner._heard_in.setdefault(u, []).append(record)
+        learner._note_heard(list(dict.fromkeys(record.raw)), record)
     learner._n_situations = int(state["n_situations"])
     learner._strategy.stale = dict.fromkeys(str(n) for n in state.get("stale", []))
 

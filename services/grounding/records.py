@@ -91,6 +91,8 @@ class Grounding:
     one_shot : dict of int -> float
         The units grounded by mutual exclusivity (:mod:`services.grounding.one_shot`) -> their
         confidence.
+    senses : dict of int -> list of int
+        Homonyms: word -> its further senses (:meth:`RefinedStrategy.senses`).
     """
 
     w2p: np.ndarray
@@ -101,3 +103,4 @@ class Grounding:
     visible: np.ndarray
     phrases: dict
     one_shot: dict = field(default_factory=dict)
+    senses: dict = field(default_factory=dict)
