@@ -37,6 +37,10 @@ class Keys:
         return self.key("robot/utterance")
 
     @property
+    def feedback(self) -> str:
+        return self.key("robot/feedback")
+
+    @property
     def object_features(self) -> str:
         return self.key("features/object")
 

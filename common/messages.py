@@ -415,6 +415,41 @@ class PerceptClusters(Message):
                    percepts=_percept_list(_req(d, "percepts"), "percepts"), relabeled=relabeled)
 
 
+@dataclass
+class Feedback(Message):
+    """A tutor's word about one situation: ``word`` refers (``correct``) or does not refer to the
+    object ``object`` (an object index of the situation) or to the percept ``percept``; exactly one
+    of the two is given."""
+
+    situation: str
+    word: str
+    correct: bool
+    object: int | None = None
+    percept: str | None = None
+
+    max_bytes: ClassVar[int] = 64 * 1024
+
+    def to_wire(self) -> dict:
+        d = {"situation": self.situation, "word": self.word, "correct": bool(self.correct)}
+        if self.object is not None:
+            d["object"] = int(self.object)
+        if self.percept is not None:
+            d["percept"] = self.percept
+        return d
+
+    @classmethod
+    def from_wire(cls, d: dict) -> Feedback:
+        word = _str(d, "word", nonempty=True)
+        if len(word) > MAX_UTTERANCE_CHARS:
+            raise ContractError("word", f"{len(word)} characters; a word has at most {MAX_UTTERANCE_CHARS}")
+        obj = _int(d, "object", minimum=0) if d.get("object") is not None else None
+        percept = (_percept_list([_str(d, "percept", nonempty=True)], "percept")[0]
+                   if d.get("percept") is not None else None)
+        if (obj is None) == (percept is None):
+            raise ContractError("object", "give exactly one of 'object' and 'percept'")
+        return cls(situation=_situation(d), word=word, correct=_bool(d, "correct"), object=obj, percept=percept)
+
+
 def _entry_map(v: Any, name: str, target: str, *, senses: bool = False) -> dict[str, dict]:
     if not isinstance(v, dict):
         raise ContractError(name, "expected a map")

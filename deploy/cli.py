@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "query": ("deploy.client", "read the learned mappings (all, one word or one percept)"),
     "interpret": ("deploy.client", "ground an instruction word by word"),
     "say": ("deploy.client", "publish an utterance for a situation"),
+    "feedback": ("deploy.client", "tutor feedback: a word does or does not refer to an object or percept"),
     "simulate": ("services.simulator.cli", "the simulated robot, publishing on robot/*"),
     "replay-bag": ("services.ros2.replay", "play a rosbag2 (MCAP, sqlite3) or ROS 1 bag into the stack, situations cut from its streams"),
     "replay": ("services.perception.cli", "publish recorded PCD clouds on robot/cloud"),

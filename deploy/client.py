@@ -1,4 +1,4 @@
-"""Client commands: ``groundling query | interpret | say | status``.
+"""Client commands: ``groundling query | interpret | say | feedback | status``.
 
 Each is a short-lived Zenoh client session (default ``tcp/127.0.0.1:7447``). Against a secured
 router, name yourself with ``--user client`` (the password is read from ``--passwords``, Zenoh's
@@ -19,7 +19,7 @@ from urllib.parse import quote
 import zenoh
 
 from common.keys import Keys
-from common.messages import Interpretation, Mappings, Utterance, encode
+from common.messages import Feedback, Interpretation, Mappings, Utterance, encode
 from common.runtime import add_connection_arguments, session_config
 from common.wire import MSGPACK, ContractError, unpackb
 from deploy.deployment import ETC
@@ -43,10 +43,21 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
         parser.add_argument("text", help="the instruction as spoken")
         parser.add_argument("--situation", required=True, help="the situation it belongs to")
         parser.add_argument("--tokens", nargs="+", default=None, help="units already segmented (optional)")
+    if name == "feedback":
+        parser.add_argument("word", help="a word or phrase of the situation's utterance")
+        g = parser.add_mutually_exclusive_group(required=True)
+        g.add_argument("--object", type=int, default=None, metavar="N",
+                       help="the object (its index in the situation's scene) the word does or does not refer to")
+        g.add_argument("--percept", default=None, metavar="P", help="the percept, e.g. shape:3")
+        parser.add_argument("--situation", required=True, help="the situation the feedback is about")
+        v = parser.add_mutually_exclusive_group(required=True)
+        v.add_argument("--correct", action="store_true", help="the word refers to it")
+        v.add_argument("--wrong", action="store_true", help="the word does not refer to it")
+    if name in ("say", "feedback"):
         parser.add_argument("--no-confirm", action="store_true",
                             help="put once without checking, through a second session, that the router "
-                                 "passed the utterance on")
-    if name != "say":
+                                 "passed the message on")
+    else:
         parser.add_argument("--json", action="store_true", help="one JSON document on standard output")
 
 
@@ -176,6 +187,29 @@ def _print_mappings(m: Mappings) -> None:
         print("phrases: " + ", ".join(sorted(m.phrases)))
 
 
+def _put(name: str, session: zenoh.Session, conf: zenoh.Config, args: argparse.Namespace, key: str,
+         payload: bytes, what: str) -> bool:
+    """Publish ``payload`` on ``key`` once a grounding service subscribes, confirmed through a
+    second session unless ``--no-confirm``; False, with the reason on standard error, when not."""
+    pub = session.declare_publisher(key, encoding=zenoh.Encoding(MSGPACK))
+    try:
+        if not wait_for_receiver(pub, min(args.timeout, 3.0)):
+            print(f"groundling {name}: nothing receives {key}: no grounding service subscribes "
+                  f"to it (is it running, under this --namespace?); not published", file=sys.stderr)
+            return False
+    finally:
+        pub.undeclare()
+    if args.no_confirm:
+        session.put(key, payload, encoding=zenoh.Encoding(MSGPACK))
+    elif not put_confirmed(session, conf, key, payload, min(args.timeout, 3.0)):
+        print(f"groundling {name}: the router did not pass the {what} on {key}: its access "
+              f"control does not let {args.user or 'this user'} publish there (behind a secured "
+              f"router only the user robot may), or does not let it subscribe there to check "
+              f"(--no-confirm skips the check)", file=sys.stderr)
+        return False
+    return True
+
+
 def run(name: str, args: argparse.Namespace) -> int:
     try:
         keys = Keys(args.namespace)
@@ -221,23 +255,19 @@ def run(name: str, args: argparse.Namespace) -> int:
             if name == "say":
                 msg = Utterance(situation=args.situation, text=args.text, tokens=args.tokens)
                 Utterance.from_wire(msg.to_wire())  # refuse what the services would refuse
-                pub = session.declare_publisher(keys.utterance, encoding=zenoh.Encoding(MSGPACK))
-                try:
-                    if not wait_for_receiver(pub, min(args.timeout, 3.0)):
-                        print(f"groundling say: nothing receives {keys.utterance}: no grounding service subscribes "
-                              f"to it (is it running, under this --namespace?); not published", file=sys.stderr)
-                        return 1
-                finally:
-                    pub.undeclare()
-                if args.no_confirm:
-                    session.put(keys.utterance, encode(msg), encoding=zenoh.Encoding(MSGPACK))
-                elif not put_confirmed(session, conf, keys.utterance, encode(msg), min(args.timeout, 3.0)):
-                    print(f"groundling say: the router did not pass the utterance on {keys.utterance}: its access "
-                          f"control does not let {args.user or 'this user'} publish there (behind a secured "
-                          f"router only the user robot may), or does not let it subscribe there to check "
-                          f"(--no-confirm skips the check)", file=sys.stderr)
+                if not _put(name, session, conf, args, keys.utterance, encode(msg), "utterance"):
                     return 1
                 print(f"published on {keys.utterance}: {args.text!r} ({args.situation})", file=sys.stderr)
+                return 0
+            if name == "feedback":
+                msg = Feedback(situation=args.situation, word=args.word, correct=bool(args.correct),
+                               object=args.object, percept=args.percept)
+                Feedback.from_wire(msg.to_wire())
+                if not _put(name, session, conf, args, keys.feedback, encode(msg), "feedback"):
+                    return 1
+                what = f"object {args.object}" if args.object is not None else args.percept
+                print(f"published on {keys.feedback}: {args.word!r} {'is' if args.correct else 'is not'} {what} "
+                      f"({args.situation})", file=sys.stderr)
                 return 0
         except (LookupError, ContractError) as exc:
             print(f"groundling {name}: {exc}", file=sys.stderr)

@@ -162,6 +162,8 @@ class CrossSituationalLearner:
         # unit -> the situations it was heard in (refined mode: one-shot words and senses)
         self._heard_in: dict[int, list[SituationRecord]] = {}
         self._senses = SenseCache()
+        # (unit, percept) -> [confirmed, WP of the pair when the tutor spoke], in arrival order
+        self._feedback: dict[tuple[int, int], list] = {}
         self._n_situations = 0
         self._grounding: Grounding | None = None
         # (the grounding it was made from, the LexiconView): valid while that grounding is
@@ -269,6 +271,61 @@ class CrossSituationalLearner:
     def _one_shot_max(self) -> int:
         return int(self.params["one_shot_max"]) if self.mode == "refined" else 0
 
+    def feedback(self, situation: str, word: str, percepts: Sequence[str], correct: bool) -> bool:
+        """A tutor's feedback on one situation: ``word`` means (``correct``) or does not mean the
+        percept of ``percepts`` (one percept; or an object's percepts, of which the word means the
+        one it has most evidence for).
+
+        A confirmed pair is the word's grounding from then on. A rejected pair is not chosen again
+        until the word is heard with that percept again (new evidence), and then only if the
+        evidence chooses it. Either way the feedback is part of the state.
+
+        Returns
+        -------
+        applied : bool
+            False, with no change, when the situation is unknown, the word was not heard in it or
+            none of ``percepts`` was perceived in it.
+        """
+        record = self._situations.get(str(situation))
+        c = self._counts
+        if record is None:
+            return False
+        u = c.unit_index.get(str(word).lower(), -1)
+        if u < 0 and str(word).split():  # a learned phrase: its first word
+            u = c.unit_index.get(str(word).lower().split()[0], -1)
+        if u < 0 or u not in record.raw:
+            return False
+        ps = [c.percept_index[p] for p in dict.fromkeys(map(str, percepts)) if c.percept_index.get(p, -1) in record.percepts]
+        if not ps:
+            return False
+        if correct:
+            ev = self._strategy.scores()
+            ps = [max(ps, key=lambda p: (ev[u, p], -c.ranks().percept_rank[p]))]
+            for key in [k for k in self._feedback if k[0] == u and self._feedback[k][0]]:
+                del self._feedback[key]  # one confirmed grounding per word: the latest
+        for p in ps:
+            self._feedback.pop((u, p), None)
+            self._feedback[(u, p)] = [bool(correct), float(c.wp[u, p])]
+        self._grounding = None
+        return True
+
+    def percepts_of(self, situation: str) -> list[str] | None:
+        """The percepts a learned situation has now (None for an unknown situation)."""
+        record = self._situations.get(str(situation))
+        return None if record is None else [self._counts.percepts[p] for p in record.percepts]
+
+    def _feedback_rules(self) -> tuple[dict[int, int], set[tuple[int, int]]]:
+        """The confirmed pairs (unit -> percept) and the rejections still standing (no new
+        evidence for the pair since)."""
+        confirmed, rejected = {}, set()
+        wp = self._counts.wp
+        for (u, p), (ok, at) in self._feedback.items():
+            if ok:
+                confirmed[u] = p
+            elif wp[u, p] <= at:
+                rejected.add((u, p))
+        return confirmed, rejected
+
     # ------------------------------------------------------------------ grounding
     def ground(self) -> None:
         """Recompute the selection now (``mappings`` and ``interpret`` do it lazily when needed)."""
@@ -289,11 +346,16 @@ class CrossSituationalLearner:
         content = visible & ~aux & ~nonref
         k = self._one_shot_max()
         rare = content & (c.wo[:nw] <= k) if k > 0 else np.zeros(nw, dtype=bool)
-        w2p, rounds, p2w = self._strategy.select(content & ~rare)
+        confirmed, rejected = self._feedback_rules()
+        w2p, rounds, p2w = self._strategy.select(content & ~rare, rejected)
         confidence: dict[int, float] = {}
         if rare.any():
             w2p, confidence = ground_rare(np.flatnonzero(rare).tolist(), self._heard_in,
                                           self._strategy.fresh_shares, len(c.percepts), w2p)
+            for u, p in rejected:
+                if w2p[u] == p:
+                    w2p[u] = -1
+                    confidence.pop(u, None)
             # a percept no frequent word names is named by its one-shot word (the most
             # confident, then the first in name order)
             ranks = c.ranks().unit_rank
@@ -306,9 +368,21 @@ class CrossSituationalLearner:
             senses, replaced = self._senses.senses(np.flatnonzero((w2p >= 0) & ~rare), w2p, self._heard_in,
                                                    int(self.params["sense_min_count"]))
             for u, p in replaced.items():
+                if (u, p) in rejected:
+                    continue
                 if p2w[w2p[u]] == u:
                     p2w[w2p[u]] = -1
                 w2p[u] = p
+        for u, p in confirmed.items():  # the tutor's word over the learner's
+            if u < nw and content[u]:
+                if w2p[u] >= 0 and p2w[w2p[u]] == u:
+                    p2w[w2p[u]] = -1
+                w2p[u] = p
+                confidence.pop(u, None)
+                if p2w[p] < 0:
+                    p2w[p] = u
+                if u in senses:
+                    senses[u] = [q for q in senses[u] if q != p]
         self._grounding = Grounding(w2p, rounds, p2w, aux, nonref, visible, phrases, confidence, senses)
         return self._grounding
 

@@ -25,7 +25,7 @@ import zenoh
 from common import namespaces as fleet
 from common.delivery import declare_subscriber
 from common.keys import Keys
-from common.messages import PerceptClusters, Utterance, decode
+from common.messages import Feedback, PerceptClusters, Utterance, decode
 from common.runtime import Worker
 from common.wire import JSON, MSGPACK, ContractError, dumps_json, packb, unpackb
 from services.grounding.answers import Answers
@@ -51,6 +51,8 @@ def apply_record(learner: CrossSituationalLearner, record: dict, revisions: dict
         learner.partial_fit(record["situation"], record["percepts"], text=record.get("text"), tokens=record.get("tokens"))
     elif record["op"] == "relabel":
         learner.relabel(record["situation"], record["percepts"])
+    elif record["op"] == "feedback":
+        learner.feedback(record["situation"], record["word"], record["percepts"], record["correct"])
     else:
         raise ValueError(f"unknown log record {record['op']!r}")
 
@@ -129,6 +131,9 @@ class GroundingNode:
         # messages (a publisher cache replaying history after a restart) are then ignored, so the
         # subscriptions can take history and a restart misses no relabel.
         self.revisions: dict[str, int] = {}
+        # situation -> its objects' percepts in index order, from PerceptClusters' `objects`
+        # (contract v2) when clustering publishes them: what Feedback's `object` refers to
+        self.objects: dict[str, list[list[str]]] = {}
 
         learner_class = CrossSituationalLearner if namespaces is None else PooledLearner
 
@@ -154,6 +159,7 @@ class GroundingNode:
             *(declare_subscriber(session, key, self._on_sample(Utterance)) for key in self._keys("robot/utterance")),
             *(declare_subscriber(session, key, self._on_sample(PerceptClusters))
               for key in self._keys("percepts/clusters")),
+            *(declare_subscriber(session, key, self._on_sample(Feedback)) for key in self._keys("robot/feedback")),
             session.declare_queryable(keys.mappings, self._on_mappings),
             session.declare_queryable(keys.interpret, self._on_interpret),
         ]
@@ -173,7 +179,7 @@ class GroundingNode:
         return [self.keys.key(suffix)] if self.namespaces is None else self.namespaces.keys(suffix)
 
     def _on_sample(self, cls):
-        suffix = "robot/utterance" if cls is Utterance else "percepts/clusters"
+        suffix = {Utterance: "robot/utterance", PerceptClusters: "percepts/clusters", Feedback: "robot/feedback"}[cls]
 
         def handler(sample: zenoh.Sample) -> None:
             try:
@@ -195,6 +201,8 @@ class GroundingNode:
         try:
             if isinstance(msg, Utterance):
                 self._take_utterance(msg)
+            elif isinstance(msg, Feedback):
+                self._take_feedback(msg)
             else:
                 self._take_clusters(msg)
         except Exception:  # one bad situation must not stop learning
@@ -222,6 +230,44 @@ class GroundingNode:
         self._try_join(u.situation, slot)
         self._bound_pending()
 
+    def _take_feedback(self, f: Feedback) -> None:
+        """Tutor feedback on a learned situation, logged like a situation so that a restart keeps it."""
+        percepts = self._feedback_percepts(f)
+        if percepts is None:
+            return
+        with self.lock:
+            applied = self.learner.feedback(f.situation, f.word, percepts, f.correct)
+        if not applied:
+            self.log.warning("feedback on %s dropped: %r was not heard there with %s", f.situation, f.word, percepts)
+            return
+        self.store.append({"op": "feedback", "situation": f.situation, "word": f.word, "percepts": percepts,
+                           "correct": bool(f.correct), "revision": self.revisions.get(f.situation, 0)})
+        self._after_change()
+        self._publish(f.situation)
+        self.log.info("feedback on %s: %r %s %s", f.situation, f.word, "is" if f.correct else "is not", percepts)
+
+    def _feedback_percepts(self, f: Feedback) -> list[str] | None:
+        """The percepts a Feedback names: its ``percept``, or its object's percepts (a situation of
+        one object: the situation's shape and colour percepts). None, logged, when unknown."""
+        with self.lock:
+            percepts = self.learner.percepts_of(f.situation) if f.situation in self.learner else None
+        if percepts is None:
+            self.log.warning("feedback on unknown situation %s dropped", f.situation)
+            return None
+        if f.percept is not None:
+            return [f.percept]
+        objects = self.objects.get(f.situation)
+        if objects is not None:
+            if f.object >= len(objects):
+                self.log.warning("feedback on %s dropped: no object %d (%d objects)", f.situation, f.object, len(objects))
+                return None
+            return list(objects[f.object])
+        if f.object != 0:
+            self.log.warning("feedback on %s dropped: object %d, and the situation's objects are not known "
+                             "(one object assumed)", f.situation, f.object)
+            return None
+        return [p for p in percepts if p.partition(":")[0] in ("shape", "color")]
+
     def _trusted_revision(self, c: PerceptClusters) -> bool:
         """False (logged) for a revision implausibly far ahead of the highest one seen."""
         if self.max_revision >= 0 and c.revision > self.max_revision + MAX_REVISION_JUMP:
@@ -235,6 +281,10 @@ class GroundingNode:
     def _take_clusters(self, c: PerceptClusters) -> None:
         if not self._trusted_revision(c):
             return
+        objects = getattr(c, "objects", None)
+        if objects:
+            self.objects[c.situation] = [list(o["percepts"] if isinstance(o, dict) else o.percepts)
+                                         for o in sorted(objects, key=lambda o: o["index"] if isinstance(o, dict) else o.index)]
         for situation, percepts in c.relabeled.items():
             pending = self.join.get(situation)
             if self._known(situation):

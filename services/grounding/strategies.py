@@ -83,8 +83,9 @@ class Strategy(ABC):
         return np.zeros(len(self.counts.units), dtype=bool)
 
     @abstractmethod
-    def select(self, content: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Ground the ``content`` units (bool (n_units,)).
+    def select(self, content: np.ndarray, rejected: set = frozenset()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ground the ``content`` units (bool (n_units,)); no pair of ``rejected`` (a set of
+        ``(unit, percept)``, the tutor's rejections) is a candidate.
 
         Returns
         -------
@@ -109,7 +110,7 @@ class PaperStrategy(Strategy):
     def scores(self) -> np.ndarray:
         return self.counts.wp
 
-    def select(self, content):
+    def select(self, content, rejected=frozenset()):
         c = self.counts
         nw, npc = len(c.units), len(c.percepts)
         ranks = c.ranks()
@@ -119,6 +120,9 @@ class PaperStrategy(Strategy):
         ri, pj = np.nonzero(sub > 0)
         wi = rows[ri]
         s = sub[ri, pj]
+        if rejected:
+            keep = _not_rejected(wi, pj, rejected)
+            wi, pj, s = wi[keep], pj[keep], s[keep]
         order = sort_pairs(wi, pj, s, word_rank, percept_rank)
         w2p, rnd = exclusive_rounds(wi[order], pj[order], nw, npc)
         # percept -> word: one exclusive round from the percepts' side, pairs scored by WP / PO,
@@ -326,7 +330,7 @@ class RefinedStrategy(Strategy):
         self._cand_p[rows, :m] = np.where(ok, order, -1)
         self._cand_s[rows, :m] = np.where(ok, top, 0.0)
 
-    def select(self, content):
+    def select(self, content, rejected=frozenset()):
         nw, npc = len(self.counts.units), len(self.counts.percepts)
         self._refresh_rows()
         # rows in name order, each row's candidates by score then percept name: a stable sort
@@ -338,6 +342,9 @@ class RefinedStrategy(Strategy):
         wi = np.broadcast_to(rows[:, None], cp.shape)[ok]
         pj = cp[ok]
         s = self._cand_s[rows][ok]
+        if rejected:
+            keep = _not_rejected(wi, pj, rejected)
+            wi, pj, s = wi[keep], pj[keep], s[keep]
         order = np.argsort(-s, kind="stable")
         ws, ps = wi[order], pj[order]
         w2p, rnd = exclusive_rounds(ws, ps, nw, npc)
@@ -371,6 +378,12 @@ class RefinedStrategy(Strategy):
             self.ev_null[:npc] = state["ev_null"]
             self.ev_null_total = float(state["ev_null_total"])
         self._dirty = set(range(nw))
+
+
+def _not_rejected(words: np.ndarray, percepts: np.ndarray, rejected: set) -> np.ndarray:
+    """Mask of the pairs not in ``rejected``, bool (E,)."""
+    return np.fromiter(((int(w), int(p)) not in rejected for w, p in zip(words, percepts)), dtype=bool,
+                       count=len(words))
 
 
 STRATEGIES: dict[str, type[Strategy]] = {"refined": RefinedStrategy, "paper": PaperStrategy}

@@ -1,0 +1,124 @@
+"""Tutor feedback: the Feedback message, the learner's rules, and the service taking it over Zenoh."""
+
+from __future__ import annotations
+
+import time
+
+import msgpack
+import pytest
+
+from common.keys import Keys
+from common.messages import Feedback, Mappings, PerceptClusters, Utterance, decode, encode
+from common.wire import ContractError, packb
+from services.grounding.engine import CrossSituationalLearner
+from services.simulator.vocabulary import perfect_percepts, scenario
+from conftest import wait_for
+
+K = Keys()
+
+
+def test_feedback_message_round_trips_and_refuses_bad_input():
+    for msg in (Feedback("s1", "coke", True, object=0), Feedback("s1", "lift up", False, percept="action:2")):
+        assert decode(Feedback, encode(msg)) == msg
+    bad = [({"situation": "s", "word": "w", "correct": True}, "object"),
+           ({"situation": "s", "word": "w", "correct": True, "object": 0, "percept": "shape:1"}, "object"),
+           ({"situation": "s", "word": "", "correct": True, "object": 0}, "word"),
+           ({"situation": "s", "word": "w", "correct": "yes", "object": 0}, "correct"),
+           ({"situation": "s", "word": "w", "correct": True, "object": -1}, "object"),
+           ({"situation": "s", "word": "w", "correct": True, "percept": "shape"}, "percept")]
+    for d, field in bad:
+        with pytest.raises(ContractError) as err:
+            decode(Feedback, packb(d))
+        assert err.value.field == field, d
+
+
+def _learner(n: int, **params) -> tuple[CrossSituationalLearner, list]:
+    learner = CrossSituationalLearner(**params)
+    situations = list(scenario(0))
+    for i, (combo, sentence) in enumerate(situations[:n]):
+        learner.partial_fit(f"s{i}", perfect_percepts(combo), text=sentence.text)
+    return learner, situations
+
+
+def test_a_confirmed_mapping_is_grounded_at_once():
+    learner, situations = _learner(1)
+    combo, sentence = situations[0]
+    shape_word = sentence.tokens[-1]
+    assert learner.mappings()["words"].get(shape_word, {}).get("percept") != perfect_percepts(combo)[0]
+    assert learner.feedback("s0", shape_word, [perfect_percepts(combo)[0]], True)
+    assert learner.mappings()["words"][shape_word]["percept"] == perfect_percepts(combo)[0]
+    # an object's percepts (shape and colour): the word takes the one it has most evidence for
+    assert learner.feedback("s0", sentence.tokens[-2], perfect_percepts(combo)[:2], True)
+    assert learner.mappings()["words"][sentence.tokens[-2]]["percept"] in perfect_percepts(combo)[:2]
+
+
+def test_a_rejected_mapping_is_not_chosen_again_without_new_evidence():
+    learner, situations = _learner(40)
+    m = learner.mappings()
+    word, entry = next((w, e) for w, e in sorted(m["words"].items()) if e["count"] >= 3)
+    sid = next(f"s{i}" for i, (c, s) in enumerate(situations[:40]) if word in s.tokens
+               and entry["percept"] in perfect_percepts(c))
+    assert learner.feedback(sid, word, [entry["percept"]], False)
+    assert learner.mappings()["words"].get(word, {}).get("percept") != entry["percept"]
+    # learning situations without the word keeps the rejection
+    i = 40
+    for combo, sentence in situations[40:]:
+        if word not in sentence.tokens and entry["percept"] not in perfect_percepts(combo):
+            learner.partial_fit(f"s{i}", perfect_percepts(combo), text=sentence.text)
+        i += 1
+        if i > 60:
+            break
+    assert learner.mappings()["words"].get(word, {}).get("percept") != entry["percept"]
+    # new evidence: heard again with that percept, the evidence may choose it again
+    learner.partial_fit("again", [entry["percept"]], text=word)
+    learner.partial_fit("again2", [entry["percept"]], text=word)
+    assert learner.mappings()["words"][word]["percept"] == entry["percept"]
+
+
+def test_feedback_on_what_the_situation_did_not_have_changes_nothing():
+    learner, situations = _learner(10)
+    before = learner.mappings()
+    assert not learner.feedback("nope", "the", ["shape:0"], True)
+    assert not learner.feedback("s0", "zebra", ["shape:0"], True)
+    assert not learner.feedback("s0", situations[0][1].tokens[-1], ["shape:99"], True)
+    assert learner.mappings() == before
+
+
+def test_feedback_is_part_of_the_state():
+    learner, situations = _learner(30)
+    combo, sentence = situations[3]
+    learner.feedback("s3", sentence.tokens[-1], [perfect_percepts(combo)[2]], True)
+    restored = CrossSituationalLearner.from_state(msgpack.unpackb(msgpack.packb(learner.get_state())))
+    assert restored.mappings() == learner.mappings()
+    assert restored.mappings()["words"][sentence.tokens[-1]]["percept"] == perfect_percepts(combo)[2]
+
+
+def test_service_takes_feedback_and_keeps_it_after_a_restart(start_service, zsession, tmp_path):
+    state = tmp_path / "state"
+    svc = start_service("grounding", "--state-dir", str(state))
+    time.sleep(0.5)
+    situations = list(scenario(3))[:20]
+    for i, (combo, sentence) in enumerate(situations):
+        zsession.put(K.utterance, encode(Utterance(f"sit-{i:03d}", sentence.text)))
+        zsession.put(K.clusters, encode(PerceptClusters(f"sit-{i:03d}", i + 1, perfect_percepts(combo))))
+
+    def mappings():
+        replies = list(zsession.get(K.mappings, timeout=5.0))
+        return Mappings.from_wire(msgpack.unpackb(replies[0].ok.payload.to_bytes()))
+
+    assert wait_for(lambda: mappings().situations == 20, 30), svc.log()
+    combo, sentence = situations[0]
+    word = sentence.tokens[-1]
+    target = perfect_percepts(combo)[2]  # the action: surely not what the shape word means
+    zsession.put(K.feedback, encode(Feedback("sit-000", word, True, percept=target)))
+    assert wait_for(lambda: mappings().words.get(word, {}).get("percept") == target, 10), svc.log()
+    # object 0 of a one-object situation: its shape and colour percepts
+    zsession.put(K.feedback, encode(Feedback("sit-000", sentence.tokens[-2], False, object=0)))
+    zsession.put(K.feedback, packb({"situation": "sit-000", "word": word, "correct": True}))  # malformed
+    zsession.put(K.feedback, encode(Feedback("sit-999", word, True, percept=target)))  # unknown situation
+    assert wait_for(lambda: "unknown situation sit-999" in svc.log(), 10), svc.log()
+    before = mappings()
+    assert sentence.tokens[-2] not in before.words or before.words[sentence.tokens[-2]]["percept"] not in perfect_percepts(combo)[:2]
+    svc.kill()
+    svc2 = start_service("grounding", "--state-dir", str(state))
+    assert mappings().words == before.words, svc2.log()
