@@ -28,6 +28,10 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vocabulary", choices=sorted(VOCABULARIES), default=DEFAULT_VOCABULARY,
                         help="the tutor's words: the reconstruction of the paper's table, the paper-faithful "
                              "words with their uneven frequencies, or those with homonyms (docs/experiment.md)")
+    parser.add_argument("--feedback", type=float, default=0.0, metavar="SHARE",
+                        help="also run every ordering with a simulated tutor giving feedback on this share of "
+                             "the situations (0.1: 10 %%); summary.json's feedback: situations to reach 40 "
+                             "correct mappings with and without")
     parser.add_argument("--json", action="store_true", help="print summary.json on standard output")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -43,7 +47,8 @@ def run(name: str, args: argparse.Namespace) -> int:
     result = paper.run_experiment(args.orderings, args.seed, baseline=not args.no_baseline,
                                   use_marks=not args.automatic_split, progress=not args.quiet,
                                   workers=args.workers, perfect_percepts=args.perfect_percepts,
-                                  features_cache=args.features_cache, vocabulary=args.vocabulary)
+                                  features_cache=args.features_cache, vocabulary=args.vocabulary,
+                                  feedback=args.feedback)
     summary = paper.summarize(result)
     summary["actions_split"] = "automatic" if args.automatic_split else "marks"
     summary["vocabulary_name"] = args.vocabulary
@@ -63,6 +68,12 @@ def run(name: str, args: argparse.Namespace) -> int:
                 acc = ", ".join(f"{k} {100 * v:.1f} %" for k, v in b[split]["accuracy"].items())
                 print(f"baseline {split}: correct mappings {b[split]['correct_mappings_mean']:.1f} ± "
                       f"{b[split]['correct_mappings_sd']:.1f}, false {b[split]['false_mappings_mean']:.1f}; accuracy {acc}")
+        if "feedback" in summary:
+            f = summary["feedback"]
+            print(f"feedback on {100 * args.feedback:.0f} % of situations ({f['given_mean']:.1f} given per ordering): "
+                  f"situations to reach {f['target_correct']} correct mappings {f['situations_to_target_with']} "
+                  f"(mean {f['situations_to_target_with_mean']}), without {f['situations_to_target_without']} "
+                  f"(mean {f['situations_to_target_without_mean']})")
         if summary["baseline"].get("status") != "run":
             print(f"baseline: not run ({summary['baseline'].get('reason', '')})")
         print(f"wrote {out / 'summary.json'}, {out / 'summary.md'}, " + ", ".join(str(p) for p in paths), file=sys.stderr)

@@ -310,6 +310,7 @@ class OrderingResult:
     seconds_per_situation: float = 0.0
     clusters: dict[str, dict[str, float]] = field(default_factory=dict)  # modality -> ari, clusters, noise
     errors: list[str] = field(default_factory=list)  # situations the clustering core failed on
+    feedback: dict = field(default_factory=dict)  # the same ordering with a simulated tutor (run_experiment)
 
 
 def _test_proposed(learner: CrossSituationalLearner, situations: Sequence[Situation], majority,
@@ -353,7 +354,7 @@ def _occurrences(situations: Sequence[Situation]) -> Counter:
 def run_proposed(scenario: Scenario, features: Sequence[SituationFeatures], order: Sequence[int],
                  lexicon: dict[str, str], modes: Sequence[str] = ("refined", "paper"),
                  progress: Callable[[int], None] | None = None,
-                 senses: dict[str, tuple[str, ...]] | None = None) -> OrderingResult:
+                 senses: dict[str, tuple[str, ...]] | None = None, tutor: Callable | None = None) -> OrderingResult:
     """Learn the situations in ``order`` online; score after each, and the two splits.
 
     ``modes`` are grounding-engine modes run side by side on the same percept stream; the first
@@ -389,6 +390,8 @@ def run_proposed(scenario: Scenario, features: Sequence[SituationFeatures], orde
             percepts[sit.situation] = list(result.percepts)
             for learner in learners.values():
                 learner.partial_fit(sit.situation, result.percepts, text=sit.text)
+            if tutor is not None:  # feedback on what was just learned (experiments.tutor)
+                tutor(sit, result.percepts, learners)
         majority = majority_concepts(percepts, truth)
         correct_curve[step], false_curve[step] = score_mappings(learners[modes[0]].mappings(), majority, lexicon,
                                                                 senses)
@@ -416,11 +419,14 @@ def run_proposed(scenario: Scenario, features: Sequence[SituationFeatures], orde
 
 
 def run_perfect_percepts(scenario: Scenario, order: Sequence[int], lexicon: dict[str, str],
-                         mode: str = "refined") -> dict[str, SplitResult]:
+                         mode: str = "refined", tutor: Callable | None = None,
+                         curve: list | None = None) -> dict[str, SplitResult]:
     """Ablation: the grounding engine alone, fed the true concepts as percept IDs.
 
     Not the paper's result (those percepts are labels); it separates what the grounding engine does
     from what perception and clustering lose, on the same orderings, sentences and scoring.
+    ``tutor`` (:class:`experiments.tutor.SimulatedTutor`) gives feedback after each situation;
+    ``curve``, a list, receives the correct mappings after each situation.
     """
     n = len(order)
     n_train = int(round(TRAIN_SHARE * n))
@@ -430,6 +436,10 @@ def run_perfect_percepts(scenario: Scenario, order: Sequence[int], lexicon: dict
     for step, index in enumerate(order):
         sit = scenario[index]
         learner.partial_fit(sit.situation, list(sit.truth.values()), text=sit.text)
+        if tutor is not None:
+            tutor(sit, list(sit.truth.values()), {mode: learner})
+        if curve is not None:  # correct mappings after each situation
+            curve.append(score_mappings(learner.mappings(), majority, lexicon)[0])
         done = step + 1
         if done in (n_train, n):
             split = "60/40" if done == n_train else "all"
@@ -514,13 +524,15 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
                    modes: Sequence[str] = ("refined", "paper"), progress: bool = True,
                    features: Sequence[SituationFeatures] | None = None, workers: int = 1,
                    perfect_percepts: bool = False, features_cache=None,
-                   vocabulary: str = "reconstructed") -> ExperimentResult:
+                   vocabulary: str = "reconstructed", feedback: float = 0.0) -> ExperimentResult:
     """The paper's protocol (module doc). ``features`` may be passed to skip rendering/perception;
     else they are extracted, through :func:`cached_features` when ``features_cache`` names a directory.
 
     ``perfect_percepts`` adds the ablation :func:`run_perfect_percepts` as learner
     ``"ablation-perfect-percepts"``. ``vocabulary`` names the tutor's words
     (:data:`services.simulator.vocabulary.VOCABULARIES`; the scenes do not depend on it).
+    ``feedback`` > 0 runs every ordering once more (first mode only) with a tutor giving feedback
+    on that share of the situations (:class:`experiments.tutor.SimulatedTutor`).
     """
     from tqdm import tqdm
 
@@ -548,6 +560,13 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
             result = run_proposed(scenario, features, order, lexicon, modes, progress=bar.update, senses=senses)
             if perfect_percepts:
                 result.splits["ablation-perfect-percepts"] = run_perfect_percepts(scenario, order, lexicon, modes[0])
+            if feedback > 0:
+                from experiments.tutor import SimulatedTutor
+
+                tutor = SimulatedTutor(feedback, seed * 1000 + k)
+                taught = run_proposed(scenario, features, order, lexicon, modes[:1], senses=senses, tutor=tutor)
+                result.feedback = {"correct_curve": taught.correct_curve, "given": tutor.given,
+                                   "splits": taught.splits["proposed"]}
             results.append(result)
         seconds["proposed"] = time.perf_counter() - t
         t = time.perf_counter()
@@ -590,6 +609,28 @@ def _split_summary(results: Sequence[SplitResult]) -> dict:
     }
 
 
+def situations_to_reach(curve: np.ndarray, correct: int) -> int | None:
+    """Situations learned before ``curve`` (correct mappings after each) first reaches ``correct``."""
+    hit = np.flatnonzero(np.asarray(curve) >= correct)
+    return int(hit[0]) + 1 if len(hit) else None
+
+
+def _feedback_summary(orderings: Sequence[OrderingResult], target: int = 40) -> dict:
+    without = [situations_to_reach(o.correct_curve, target) for o in orderings]
+    taught = [situations_to_reach(o.feedback["correct_curve"], target) for o in orderings]
+
+    def mean(xs):
+        xs = [x for x in xs if x is not None]
+        return float(np.mean(xs)) if xs else None
+
+    return {"target_correct": target, "given_mean": float(np.mean([o.feedback["given"] for o in orderings])),
+            "situations_to_target_without": without, "situations_to_target_with": taught,
+            "situations_to_target_without_mean": mean(without), "situations_to_target_with_mean": mean(taught),
+            "correct_mean_with": np.stack([o.feedback["correct_curve"] for o in orderings]).mean(0).round(3).tolist(),
+            **{f"{split}_correct_mappings_mean_with": float(np.mean([o.feedback["splits"][split].correct_mappings
+                                                                    for o in orderings])) for split in SPLITS}}
+
+
 def summarize(result: ExperimentResult) -> dict:
     """summary.json: the contract's keys for ``proposed`` and ``baseline``, each split, and more."""
     learners = list(result.orderings[0].splits)
@@ -610,6 +651,8 @@ def summarize(result: ExperimentResult) -> dict:
         out[name]["status"] = "run"
     correct = np.stack([o.correct_curve for o in result.orderings]).astype(float)
     false = np.stack([o.false_curve for o in result.orderings]).astype(float)
+    if result.orderings[0].feedback:
+        out["feedback"] = _feedback_summary(result.orderings)
     out["curves"] = {"correct_mean": correct.mean(0).round(3).tolist(), "correct_sd": correct.std(0).round(3).tolist(),
                      "false_mean": false.mean(0).round(3).tolist(), "false_sd": false.std(0).round(3).tolist()}
     out["clusters"] = {}

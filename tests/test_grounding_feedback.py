@@ -122,3 +122,27 @@ def test_service_takes_feedback_and_keeps_it_after_a_restart(start_service, zses
     svc.kill()
     svc2 = start_service("grounding", "--state-dir", str(state))
     assert mappings().words == before.words, svc2.log()
+
+
+def test_simulated_tutor_corrects_a_wrong_word_in_every_learner():
+    from experiments import paper
+    from experiments.tutor import SimulatedTutor
+    from services.simulator.scenario import Scenario
+
+    sc = Scenario(0, vocabulary="paper")
+    learners = {"refined": CrossSituationalLearner(), "paper": CrossSituationalLearner("paper")}
+    tutor = SimulatedTutor(1.0, 0)
+    sit = sc[0]
+    percepts = list(sit.truth.values())
+    for learner in learners.values():
+        learner.partial_fit(sit.situation, percepts, text=sit.text)
+    tutor(sit, percepts, learners)
+    assert tutor.given == 1
+    word = next(u for u, c in zip(sit.units, sit.concepts) if c != "auxiliary")
+    for learner in learners.values():
+        assert learner.mappings()["words"][word]["percept"] == sit.truth[sit.concepts[sit.units.index(word)].split(":")[0]]
+    # a tutor who never speaks changes nothing
+    silent = SimulatedTutor(0.0, 0)
+    curve: list = []
+    paper.run_perfect_percepts(sc, list(range(20)), sc.lexicon(), tutor=silent, curve=curve)
+    assert silent.given == 0 and len(curve) == 20
