@@ -12,7 +12,8 @@ feedback.
 - Rollins (FGT coding): F1 in the file's order and over 12 shuffled orders, with the default
   engine and with one-shot words and senses off.
 
-Run: ``python benchmarks/words_figures.py`` (about 3 minutes of CPU).
+Run: ``python benchmarks/words_figures.py [VOCABULARY ...]`` (about 3 minutes of CPU; with
+vocabularies named, those only and no Rollins).
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ def robot(vocabulary: str) -> None:
     full, split, heard, acc, homonyms, false, to40, to40_fb, given = [], [], [], [], [], [], [], [], []
     for k, order in enumerate(paper.orderings(10, 0)):
         curve: list = []
-        r = paper.run_perfect_percepts(sc, order, lexicon, curve=curve)
+        homonym = senses if any(len(c) > 1 for c in senses.values()) else None
+        r = paper.run_perfect_percepts(sc, order, lexicon, curve=curve, senses=homonym)
         full.append(r["all"].correct_mappings)
         split.append(r["60/40"].correct_mappings)
         heard.append(len({u for i in order[:75] for u in sc[i].units}))
@@ -49,7 +51,7 @@ def robot(vocabulary: str) -> None:
         homonyms.append(s["complete"])
         false.append(s["false_senses"])
         tutor, taught = SimulatedTutor(0.1, k), []
-        paper.run_perfect_percepts(sc, order, lexicon, tutor=tutor, curve=taught)
+        paper.run_perfect_percepts(sc, order, lexicon, tutor=tutor, curve=taught, senses=homonym)
         to40.append(paper.situations_to_reach(np.array(curve), 40))
         to40_fb.append(paper.situations_to_reach(np.array(taught), 40))
         given.append(tutor.given)
@@ -82,9 +84,12 @@ def rollins() -> None:
 
 
 def main() -> None:
-    for vocabulary in ("reconstructed", "paper", "homonyms"):
+    import sys
+
+    for vocabulary in sys.argv[1:] or ("reconstructed", "paper", "homonyms"):
         robot(vocabulary)
-    rollins()
+    if len(sys.argv) == 1:
+        rollins()
 
 
 if __name__ == "__main__":

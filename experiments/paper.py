@@ -420,7 +420,8 @@ def run_proposed(scenario: Scenario, features: Sequence[SituationFeatures], orde
 
 def run_perfect_percepts(scenario: Scenario, order: Sequence[int], lexicon: dict[str, str],
                          mode: str = "refined", tutor: Callable | None = None,
-                         curve: list | None = None) -> dict[str, SplitResult]:
+                         curve: list | None = None,
+                         senses: dict[str, tuple[str, ...]] | None = None) -> dict[str, SplitResult]:
     """Ablation: the grounding engine alone, fed the true concepts as percept IDs.
 
     Not the paper's result (those percepts are labels); it separates what the grounding engine does
@@ -439,14 +440,15 @@ def run_perfect_percepts(scenario: Scenario, order: Sequence[int], lexicon: dict
         if tutor is not None:
             tutor(sit, list(sit.truth.values()), {mode: learner})
         if curve is not None:  # correct mappings after each situation
-            curve.append(score_mappings(learner.mappings(), majority, lexicon)[0])
+            curve.append(score_mappings(learner.mappings(), majority, lexicon, senses)[0])
         done = step + 1
         if done in (n_train, n):
             split = "60/40" if done == n_train else "all"
             tested = [scenario[i] for i in (order[n_train:] if split == "60/40" else order)]
-            c, f = score_mappings(learner.mappings(), majority, lexicon)
+            c, f = score_mappings(learner.mappings(), majority, lexicon, senses)
             out[split] = SplitResult(c, f, _test_proposed(learner, tested, majority),
-                                     _occurrences([scenario[i] for i in order[:done]]))
+                                     _occurrences([scenario[i] for i in order[:done]]),
+                                     score_senses(learner.mappings(), majority, senses) if senses else {})
     return out
 
 
@@ -559,7 +561,8 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
             bar.set_postfix_str(f"proposed, ordering {k + 1}/{n_orderings}")
             result = run_proposed(scenario, features, order, lexicon, modes, progress=bar.update, senses=senses)
             if perfect_percepts:
-                result.splits["ablation-perfect-percepts"] = run_perfect_percepts(scenario, order, lexicon, modes[0])
+                result.splits["ablation-perfect-percepts"] = run_perfect_percepts(scenario, order, lexicon, modes[0],
+                                                                                  senses=senses)
             if feedback > 0:
                 from experiments.tutor import SimulatedTutor
 

@@ -167,14 +167,14 @@ def test_rollins_with_the_fixed_defaults(shared_data):
     assert len(situations) == 619 and len(gold) == 34
     learner = corpus.learn(situations, CrossSituationalLearner())
     result = corpus.score(corpus.lexicon(learner), gold)
-    # measured 21 correct of 33, P 0.636 R 0.618 F1 0.627 (docs/grounding.md; 32 and 0.636 with
-    # nonref_min_count 5, when "little" was judged non-referential)
-    assert result["correct"] == 21 and result["lexicon_size"] == 33, result
-    assert result["f1"] == pytest.approx(0.627, abs=0.001), result
-    # each mechanism's share, the others kept: without the inflected forms 0.525, without the
+    # measured 21 correct of 32, P 0.656 R 0.618 F1 0.636 (docs/grounding.md; 33 pairs and 0.627
+    # without one-shot words)
+    assert result["correct"] == 21 and result["lexicon_size"] == 32, result
+    assert result["f1"] == pytest.approx(0.636, abs=0.001), result
+    # each mechanism's share, the others kept: without the inflected forms 0.533, without the
     # null word 0.576
     alone = corpus.score(corpus.lexicon(learner, inflections=()), gold)
-    assert alone["f1"] == pytest.approx(0.525, abs=0.001), alone
+    assert alone["f1"] == pytest.approx(0.533, abs=0.001), alone
     plain = corpus.score(corpus.lexicon(corpus.learn(situations,
                                                      CrossSituationalLearner(null_word=0.0))), gold)
     assert plain["f1"] == pytest.approx(0.576, abs=0.001), plain
