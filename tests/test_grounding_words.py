@@ -172,6 +172,8 @@ def test_further_sense_rule():
     assert further_sense([[0], [0, 1]], 0, 2) == (-1, False)          # always with its percept
     # 5 in view at every hearing: it replaces the first sense
     assert further_sense([[0, 5], [5, 1], [5, 2]], 0, 2) == (5, True)
+    # the hearings without 0 share 5 and 1, but only 5 was in view every time
+    assert further_sense([[0, 5], [5, 1], [5, 1]], 0, 2) == (5, True)
 
 
 @pytest.mark.parametrize("vocabulary", ["homonyms", "paper", "reconstructed"])

@@ -37,11 +37,16 @@ def further_sense(hearings: Sequence[Sequence[int]], first: int, min_count: int)
         The one percept present in every hearing without ``first`` (-1: fewer than
         ``min_count`` such hearings, or no percept, or more than one, common to them all).
     replaces : bool
-        Whether ``percept`` was in view at every hearing, so that it replaces ``first``.
+        Whether ``percept`` was in view at every hearing (the only one that was), so that it
+        replaces ``first``; it is then returned even when the hearings without ``first`` share
+        more than one percept.
     """
     left = [set(ps) for ps in hearings if first not in ps]
     if len(left) < max(1, int(min_count)):
         return -1, False
+    always = set.intersection(*(set(ps) for ps in hearings))
+    if len(always) == 1:  # one percept at every hearing, and the first sense not: it alone
+        return next(iter(always)), True
     common = Counter(p for ps in left for p in ps)
     every = [p for p, n in common.items() if n == len(left)]
     if len(every) != 1:
