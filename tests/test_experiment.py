@@ -187,7 +187,7 @@ def test_cli_writes_summary_and_figures_from_cached_features(features, reduced_r
     out = tmp_path / "out"
     args = Namespace(out=str(out), orderings=1, seed=0, no_baseline=True, automatic_split=False,
                      features_cache=str(cache), json=True, quiet=True, workers=1,
-                     perfect_percepts=False)
+                     perfect_percepts=False, vocabulary="reconstructed", feedback=0.0)
     assert cli.run("experiment", args) == 0
     assert [p.name for p in cache.iterdir()] == [paper.features_path(cache, 0).name], "the cache was reused"
     printed = json.loads(capsys.readouterr().out)
