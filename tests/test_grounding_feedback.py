@@ -146,3 +146,19 @@ def test_simulated_tutor_corrects_a_wrong_word_in_every_learner():
     curve: list = []
     paper.run_perfect_percepts(sc, list(range(20)), sc.lexicon(), tutor=silent, curve=curve)
     assert silent.given == 0 and len(curve) == 20
+
+
+def test_pooled_learner_takes_feedback_in_both_lexicons():
+    from common.namespaces import qualify
+    from services.grounding.pooled import PooledLearner
+
+    pooled = PooledLearner()
+    combo, sentence = list(scenario(0))[0]
+    sid = qualify("hsr1", "s0")
+    pooled.partial_fit(sid, perfect_percepts(combo), text=sentence.text)
+    target = perfect_percepts(combo)[2]
+    assert pooled.percepts_of(sid) == perfect_percepts(combo)
+    assert pooled.feedback(sid, sentence.tokens[-1], [target], True)
+    assert pooled.pooled.mappings()["words"][sentence.tokens[-1]]["percept"] == target
+    assert pooled.own["hsr1"].mappings()["words"][sentence.tokens[-1]]["percept"] == target
+    assert not pooled.feedback(qualify("hsr1", "nope"), sentence.tokens[-1], [target], True)

@@ -70,6 +70,21 @@ class PooledLearner:
             changed = True
         return changed
 
+    def feedback(self, situation: str, word: str, percepts: Sequence[str], correct: bool) -> bool:
+        """Tutor feedback on the qualified ``situation``, in both learners; True when the pooled
+        one took it (:meth:`CrossSituationalLearner.feedback`)."""
+        namespace, name = split(situation)
+        if not self.pooled.feedback(situation, word, percepts, correct):
+            return False
+        own = self.own.get(namespace)
+        if own is not None and own.feedback(name, word, percepts, correct):
+            self.changed.add(namespace)
+        return True
+
+    def percepts_of(self, situation: str) -> list[str] | None:
+        """The percepts the qualified ``situation`` has now (None when unknown)."""
+        return self.pooled.percepts_of(situation)
+
     def take_changed(self) -> set[str]:
         """The namespaces changed since the last call, and forget them."""
         out, self.changed = self.changed, set()
