@@ -418,7 +418,42 @@ class PerceptClusters(Message):
                    percepts=_percept_list(_req(d, "percepts"), "percepts"), relabeled=relabeled)
 
 
-def _entry_map(v: Any, name: str, target: str) -> dict[str, dict]:
+@dataclass
+class Feedback(Message):
+    """A tutor's word about one situation: ``word`` refers (``correct``) or does not refer to the
+    object ``object`` (an object index of the situation) or to the percept ``percept``; exactly one
+    of the two is given."""
+
+    situation: str
+    word: str
+    correct: bool
+    object: int | None = None
+    percept: str | None = None
+
+    max_bytes: ClassVar[int] = 64 * 1024
+
+    def to_wire(self) -> dict:
+        d = {"situation": self.situation, "word": self.word, "correct": bool(self.correct)}
+        if self.object is not None:
+            d["object"] = int(self.object)
+        if self.percept is not None:
+            d["percept"] = self.percept
+        return d
+
+    @classmethod
+    def from_wire(cls, d: dict) -> Feedback:
+        word = _str(d, "word", nonempty=True)
+        if len(word) > MAX_UTTERANCE_CHARS:
+            raise ContractError("word", f"{len(word)} characters; a word has at most {MAX_UTTERANCE_CHARS}")
+        obj = _int(d, "object", minimum=0) if d.get("object") is not None else None
+        percept = (_percept_list([_str(d, "percept", nonempty=True)], "percept")[0]
+                   if d.get("percept") is not None else None)
+        if (obj is None) == (percept is None):
+            raise ContractError("object", "give exactly one of 'object' and 'percept'")
+        return cls(situation=_situation(d), word=word, correct=_bool(d, "correct"), object=obj, percept=percept)
+
+
+def _entry_map(v: Any, name: str, target: str, *, senses: bool = False) -> dict[str, dict]:
     if not isinstance(v, dict):
         raise ContractError(name, "expected a map")
     out = {}
@@ -427,16 +462,43 @@ def _entry_map(v: Any, name: str, target: str) -> dict[str, dict]:
         if not isinstance(e, dict):
             raise ContractError(where, "expected a map")
         try:
-            out[k] = {target: _str(e, target), "count": _int(e, "count", minimum=0),
-                      "confidence": _float(e, "confidence")}
+            entry = {target: _str(e, target), "count": _int(e, "count", minimum=0),
+                     "confidence": _float(e, "confidence")}
+            if senses and e.get("senses") is not None:
+                entry["senses"] = _senses(e["senses"], entry)
         except ContractError as exc:
             raise ContractError(f"{where}.{exc.field}", exc.reason) from None
+        out[k] = entry
+    return out
+
+
+def _senses(v: Any, first: dict) -> list[dict]:
+    """A word's ``senses``: a non-empty list of ``{"percept", "count", "confidence"}`` whose first
+    entry is the word's ``percept`` (an answer of version 1 has none; its entries decode without
+    the key)."""
+    if not isinstance(v, list) or not v:
+        raise ContractError("senses", "expected a non-empty list")
+    out = []
+    for i, e in enumerate(v):
+        if not isinstance(e, dict):
+            raise ContractError(f"senses[{i}]", "expected a map")
+        try:
+            out.append({"percept": _str(e, "percept"), "count": _int(e, "count", minimum=0),
+                        "confidence": _float(e, "confidence")})
+        except ContractError as exc:
+            raise ContractError(f"senses[{i}].{exc.field}", exc.reason) from None
+    if out[0]["percept"] != first["percept"]:
+        raise ContractError("senses", f"the first sense is {out[0]['percept']!r}, not the word's percept "
+                                      f"{first['percept']!r}")
+    if len({s["percept"] for s in out}) != len(out):
+        raise ContractError("senses", "a percept is listed twice")
     return out
 
 
 @dataclass
 class Mappings(Message):
-    """The learned lexicon: word -> percept and percept -> word, with counts and confidences."""
+    """The learned lexicon: word -> percept (and every sense of a homonym, ``senses``) and
+    percept -> word, with counts and confidences."""
 
     situations: int
     words: dict[str, dict] = field(default_factory=dict)
@@ -451,7 +513,7 @@ class Mappings(Message):
     @classmethod
     def from_wire(cls, d: dict) -> Mappings:
         return cls(situations=_int(d, "situations", minimum=0),
-                   words=_entry_map(d.get("words", {}), "words", "percept"),
+                   words=_entry_map(d.get("words", {}), "words", "percept", senses=True),
                    percepts=_entry_map(d.get("percepts", {}), "percepts", "word"),
                    auxiliary=_str_list(d.get("auxiliary", []), "auxiliary"),
                    phrases=_str_list(d.get("phrases", []), "phrases"))

@@ -189,11 +189,14 @@ def majority_concepts(percepts: dict[str, Sequence[str]], truth: dict[str, dict[
     return {p: sorted(c.items(), key=lambda kv: (-kv[1], kv[0]))[0][0] for p, c in votes.items()}
 
 
-def score_mappings(mappings: dict, majority: dict[str, str], lexicon: dict[str, str]) -> tuple[int, int]:
-    """(correct, false) mappings of the vocabulary ``lexicon`` (word -> concept); see the module doc."""
+def score_mappings(mappings: dict, majority: dict[str, str], lexicon: dict[str, str],
+                   senses: dict[str, tuple[str, ...]] | None = None) -> tuple[int, int]:
+    """(correct, false) mappings of the vocabulary ``lexicon`` (word -> concept); see the module doc.
+    A homonym of ``senses`` (word -> its concepts) is right when its first sense is any of them."""
     words, auxiliary = mappings.get("words", {}), set(mappings.get("auxiliary", []))
     correct = false = 0
     for word, concept in lexicon.items():
+        own = (senses or {}).get(word, (concept,))
         if concept == AUXILIARY:
             if word in auxiliary:
                 correct += 1
@@ -202,11 +205,39 @@ def score_mappings(mappings: dict, majority: dict[str, str], lexicon: dict[str, 
         elif word in auxiliary:
             false += 1
         elif word in words:
-            if majority.get(words[word]["percept"]) == concept:
+            if majority.get(words[word]["percept"]) in own:
                 correct += 1
             else:
                 false += 1
     return correct, false
+
+
+def score_senses(mappings: dict, majority: dict[str, str], senses: dict[str, tuple[str, ...]]) -> dict:
+    """Homonyms against the words' true concepts.
+
+    Returns
+    -------
+    score : dict
+        ``homonyms`` (words of more than one concept), ``complete`` (those with a sense of every
+        one of their concepts), ``false_senses`` (senses, of any word, whose percept's majority
+        concept is none of the word's), ``words_with_more_senses`` (non-homonyms with more than
+        one sense, their percepts all of the word's concept: e.g. a concept split over two
+        clusters).
+    """
+    words = mappings.get("words", {})
+    homonyms = [w for w, cs in senses.items() if len(cs) > 1]
+    complete = false = extra = 0
+    for word, concepts in senses.items():
+        entry = words.get(word)
+        if entry is None:
+            continue
+        got = [majority.get(s["percept"]) for s in entry.get("senses", [entry])]
+        false += sum(g not in concepts for g in got)
+        if len(concepts) > 1:
+            complete += set(concepts) <= set(got)
+        elif len(got) > 1 and all(g in concepts for g in got):
+            extra += 1
+    return {"homonyms": len(homonyms), "complete": complete, "false_senses": false, "words_with_more_senses": extra}
 
 
 def modality_of(concept: str) -> str:
@@ -265,6 +296,7 @@ class SplitResult:
     false_mappings: int
     test: HeldOutScore
     train_occurrences: Counter
+    senses: dict = field(default_factory=dict)  # score_senses, when the vocabulary has homonyms
 
 
 @dataclass
@@ -278,6 +310,7 @@ class OrderingResult:
     seconds_per_situation: float = 0.0
     clusters: dict[str, dict[str, float]] = field(default_factory=dict)  # modality -> ari, clusters, noise
     errors: list[str] = field(default_factory=list)  # situations the clustering core failed on
+    feedback: dict = field(default_factory=dict)  # the same ordering with a simulated tutor (run_experiment)
 
 
 def _test_proposed(learner: CrossSituationalLearner, situations: Sequence[Situation], majority,
@@ -320,7 +353,8 @@ def _occurrences(situations: Sequence[Situation]) -> Counter:
 
 def run_proposed(scenario: Scenario, features: Sequence[SituationFeatures], order: Sequence[int],
                  lexicon: dict[str, str], modes: Sequence[str] = ("refined", "paper"),
-                 progress: Callable[[int], None] | None = None) -> OrderingResult:
+                 progress: Callable[[int], None] | None = None,
+                 senses: dict[str, tuple[str, ...]] | None = None, tutor: Callable | None = None) -> OrderingResult:
     """Learn the situations in ``order`` online; score after each, and the two splits.
 
     ``modes`` are grounding-engine modes run side by side on the same percept stream; the first
@@ -356,8 +390,11 @@ def run_proposed(scenario: Scenario, features: Sequence[SituationFeatures], orde
             percepts[sit.situation] = list(result.percepts)
             for learner in learners.values():
                 learner.partial_fit(sit.situation, result.percepts, text=sit.text)
+            if tutor is not None:  # feedback on what was just learned (experiments.tutor)
+                tutor(sit, result.percepts, learners)
         majority = majority_concepts(percepts, truth)
-        correct_curve[step], false_curve[step] = score_mappings(learners[modes[0]].mappings(), majority, lexicon)
+        correct_curve[step], false_curve[step] = score_mappings(learners[modes[0]].mappings(), majority, lexicon,
+                                                                senses)
         done = step + 1
         if done in (n_train, n):
             split = "60/40" if done == n_train else "all"
@@ -370,9 +407,10 @@ def run_proposed(scenario: Scenario, features: Sequence[SituationFeatures], orde
             else:
                 testers, observed, test_majority = learners, percepts, majority
             for m, learner in learners.items():
-                c, f = score_mappings(learner.mappings(), majority, lexicon)
+                c, f = score_mappings(learner.mappings(), majority, lexicon, senses)
                 splits[names[m]][split] = SplitResult(
-                    c, f, _test_proposed(testers[m], tested, test_majority, observed), _occurrences(learned))
+                    c, f, _test_proposed(testers[m], tested, test_majority, observed), _occurrences(learned),
+                    score_senses(learner.mappings(), majority, senses) if senses else {})
         if progress:
             progress(1)
     seconds = (time.perf_counter() - t0) / n
@@ -381,11 +419,15 @@ def run_proposed(scenario: Scenario, features: Sequence[SituationFeatures], orde
 
 
 def run_perfect_percepts(scenario: Scenario, order: Sequence[int], lexicon: dict[str, str],
-                         mode: str = "refined") -> dict[str, SplitResult]:
+                         mode: str = "refined", tutor: Callable | None = None,
+                         curve: list | None = None,
+                         senses: dict[str, tuple[str, ...]] | None = None) -> dict[str, SplitResult]:
     """Ablation: the grounding engine alone, fed the true concepts as percept IDs.
 
     Not the paper's result (those percepts are labels); it separates what the grounding engine does
     from what perception and clustering lose, on the same orderings, sentences and scoring.
+    ``tutor`` (:class:`experiments.tutor.SimulatedTutor`) gives feedback after each situation;
+    ``curve``, a list, receives the correct mappings after each situation.
     """
     n = len(order)
     n_train = int(round(TRAIN_SHARE * n))
@@ -395,13 +437,18 @@ def run_perfect_percepts(scenario: Scenario, order: Sequence[int], lexicon: dict
     for step, index in enumerate(order):
         sit = scenario[index]
         learner.partial_fit(sit.situation, list(sit.truth.values()), text=sit.text)
+        if tutor is not None:
+            tutor(sit, list(sit.truth.values()), {mode: learner})
+        if curve is not None:  # correct mappings after each situation
+            curve.append(score_mappings(learner.mappings(), majority, lexicon, senses)[0])
         done = step + 1
         if done in (n_train, n):
             split = "60/40" if done == n_train else "all"
             tested = [scenario[i] for i in (order[n_train:] if split == "60/40" else order)]
-            c, f = score_mappings(learner.mappings(), majority, lexicon)
+            c, f = score_mappings(learner.mappings(), majority, lexicon, senses)
             out[split] = SplitResult(c, f, _test_proposed(learner, tested, majority),
-                                     _occurrences([scenario[i] for i in order[:done]]))
+                                     _occurrences([scenario[i] for i in order[:done]]),
+                                     score_senses(learner.mappings(), majority, senses) if senses else {})
     return out
 
 
@@ -478,17 +525,23 @@ def orderings(n_orderings: int, seed: int, n: int = 125) -> list[list[int]]:
 def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = True, use_marks: bool = True,
                    modes: Sequence[str] = ("refined", "paper"), progress: bool = True,
                    features: Sequence[SituationFeatures] | None = None, workers: int = 1,
-                   perfect_percepts: bool = False, features_cache=None) -> ExperimentResult:
+                   perfect_percepts: bool = False, features_cache=None,
+                   vocabulary: str = "reconstructed", feedback: float = 0.0) -> ExperimentResult:
     """The paper's protocol (module doc). ``features`` may be passed to skip rendering/perception;
     else they are extracted, through :func:`cached_features` when ``features_cache`` names a directory.
 
     ``perfect_percepts`` adds the ablation :func:`run_perfect_percepts` as learner
-    ``"ablation-perfect-percepts"``.
+    ``"ablation-perfect-percepts"``. ``vocabulary`` names the tutor's words
+    (:data:`services.simulator.vocabulary.VOCABULARIES`; the scenes do not depend on it).
+    ``feedback`` > 0 runs every ordering once more (first mode only) with a tutor giving feedback
+    on that share of the situations (:class:`experiments.tutor.SimulatedTutor`).
     """
     from tqdm import tqdm
 
-    scenario = Scenario(seed)
+    scenario = Scenario(seed, vocabulary=vocabulary)
     lexicon = scenario.lexicon()
+    senses = scenario.senses()
+    senses = senses if any(len(cs) > 1 for cs in senses.values()) else None
     n = len(scenario)
     total = (0 if features is not None else n) + n_orderings * n + (n_orderings * 2 if baseline else 0)
     seconds = {}
@@ -506,9 +559,17 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
         results = []
         for k, order in enumerate(orderings(n_orderings, seed, n)):
             bar.set_postfix_str(f"proposed, ordering {k + 1}/{n_orderings}")
-            result = run_proposed(scenario, features, order, lexicon, modes, progress=bar.update)
+            result = run_proposed(scenario, features, order, lexicon, modes, progress=bar.update, senses=senses)
             if perfect_percepts:
-                result.splits["ablation-perfect-percepts"] = run_perfect_percepts(scenario, order, lexicon, modes[0])
+                result.splits["ablation-perfect-percepts"] = run_perfect_percepts(scenario, order, lexicon, modes[0],
+                                                                                  senses=senses)
+            if feedback > 0:
+                from experiments.tutor import SimulatedTutor
+
+                tutor = SimulatedTutor(feedback, seed * 1000 + k)
+                taught = run_proposed(scenario, features, order, lexicon, modes[:1], senses=senses, tutor=tutor)
+                result.feedback = {"correct_curve": taught.correct_curve, "given": tutor.given,
+                                   "splits": taught.splits["proposed"]}
             results.append(result)
         seconds["proposed"] = time.perf_counter() - t
         t = time.perf_counter()
@@ -546,7 +607,31 @@ def _split_summary(results: Sequence[SplitResult]) -> dict:
             w: float(np.mean([r.train_occurrences[w] for r in results])) for w in
             sorted(set().union(*[r.train_occurrences for r in results]))},
         "correct_mappings_per_ordering": [int(x) for x in correct],
+        **({"senses": {k: float(np.mean([r.senses[k] for r in results])) for k in results[0].senses}}
+           if results and results[0].senses else {}),
     }
+
+
+def situations_to_reach(curve: np.ndarray, correct: int) -> int | None:
+    """Situations learned before ``curve`` (correct mappings after each) first reaches ``correct``."""
+    hit = np.flatnonzero(np.asarray(curve) >= correct)
+    return int(hit[0]) + 1 if len(hit) else None
+
+
+def _feedback_summary(orderings: Sequence[OrderingResult], target: int = 40) -> dict:
+    without = [situations_to_reach(o.correct_curve, target) for o in orderings]
+    taught = [situations_to_reach(o.feedback["correct_curve"], target) for o in orderings]
+
+    def mean(xs):
+        xs = [x for x in xs if x is not None]
+        return float(np.mean(xs)) if xs else None
+
+    return {"target_correct": target, "given_mean": float(np.mean([o.feedback["given"] for o in orderings])),
+            "situations_to_target_without": without, "situations_to_target_with": taught,
+            "situations_to_target_without_mean": mean(without), "situations_to_target_with_mean": mean(taught),
+            "correct_mean_with": np.stack([o.feedback["correct_curve"] for o in orderings]).mean(0).round(3).tolist(),
+            **{f"{split}_correct_mappings_mean_with": float(np.mean([o.feedback["splits"][split].correct_mappings
+                                                                    for o in orderings])) for split in SPLITS}}
 
 
 def summarize(result: ExperimentResult) -> dict:
@@ -569,6 +654,8 @@ def summarize(result: ExperimentResult) -> dict:
         out[name]["status"] = "run"
     correct = np.stack([o.correct_curve for o in result.orderings]).astype(float)
     false = np.stack([o.false_curve for o in result.orderings]).astype(float)
+    if result.orderings[0].feedback:
+        out["feedback"] = _feedback_summary(result.orderings)
     out["curves"] = {"correct_mean": correct.mean(0).round(3).tolist(), "correct_sd": correct.std(0).round(3).tolist(),
                      "false_mean": false.mean(0).round(3).tolist(), "false_sd": false.std(0).round(3).tolist()}
     out["clusters"] = {}

@@ -59,6 +59,8 @@ import numpy as np
 from services.grounding import learner_state
 from services.grounding.counts import CooccurrenceCounts
 from services.grounding.lexicon import LexiconView
+from services.grounding.one_shot import ground_rare
+from services.grounding.senses import SenseCache
 from services.grounding.records import Grounding, SituationRecord
 from services.grounding.strategies import STRATEGIES
 from services.grounding.tokens import raw_units
@@ -76,6 +78,8 @@ DEFAULTS: dict[str, dict] = {
         "max_candidates": 4,
         "null_word": 1.0,
         "realign_passes": 3,
+        "one_shot_max": 2,
+        "sense_min_count": 2,
     },
     "paper": {
         "aux_factor": 2.0,
@@ -126,6 +130,15 @@ class CrossSituationalLearner:
         new percept a meaning. Measured on the simulator's 10 orderings (docs/grounding.md): one
         ordering whose early action clusters were merged for 60 situations ended with three
         lift-up synonyms judged non-referential without it. 0 disables it.
+    one_shot_max : int, default 2
+        Refined mode: a word heard at most this many times is grounded by mutual exclusivity
+        (:mod:`services.grounding.one_shot`) instead of by its evidence: in the percept its
+        situations leave unexplained by the other words' groundings, or not at all when no single
+        percept is left. 0 disables it.
+    sense_min_count : int, default 2
+        Refined mode: a grounded word heard at least this many times without its percept, with
+        one and the same other percept in view every time, also means that percept (a homonym's
+        further sense, :mod:`services.grounding.senses`). 0 disables it.
 
     Attributes
     ----------
@@ -146,6 +159,11 @@ class CrossSituationalLearner:
         self._counts = CooccurrenceCounts(int(self.params["phrase_min_count"]))
         self._strategy = STRATEGIES[mode](self._counts, self.params)
         self._situations: dict[str, SituationRecord] = {}
+        # unit -> the situations it was heard in (refined mode: one-shot words and senses)
+        self._heard_in: dict[int, list[SituationRecord]] = {}
+        self._senses = SenseCache()
+        # (unit, percept) -> [confirmed, WP of the pair when the tutor spoke], in arrival order
+        self._feedback: dict[tuple[int, int], list] = {}
         self._n_situations = 0
         self._grounding: Grounding | None = None
         # (the grounding it was made from, the LexiconView): valid while that grounding is
@@ -213,6 +231,7 @@ class CrossSituationalLearner:
         record = SituationRecord(raw, pids)
         self._strategy.learn(record)
         self._situations[situation] = record
+        self._note_heard(present, record)
         self._strategy.touch(present)
         self._n_situations += 1
         self._grounding = None
@@ -237,8 +256,75 @@ class CrossSituationalLearner:
         self._counts.add(present, new)
         self._strategy.relabel(str(situation), record, new)
         self._strategy.touch(present)
+        self._senses.dirty.update(present)
         self._grounding = None
         return True
+
+    def _note_heard(self, present: list[int], record: SituationRecord) -> None:
+        """Keep the situations every unit was heard in (refined mode)."""
+        if self.mode != "refined":
+            return
+        for u in present:
+            self._heard_in.setdefault(u, []).append(record)
+        self._senses.dirty.update(present)
+
+    def _one_shot_max(self) -> int:
+        return int(self.params["one_shot_max"]) if self.mode == "refined" else 0
+
+    def feedback(self, situation: str, word: str, percepts: Sequence[str], correct: bool) -> bool:
+        """A tutor's feedback on one situation: ``word`` means (``correct``) or does not mean the
+        percept of ``percepts`` (one percept; or an object's percepts, of which the word means the
+        one it has most evidence for).
+
+        A confirmed pair is the word's grounding from then on. A rejected pair is not chosen again
+        until the word is heard with that percept again (new evidence), and then only if the
+        evidence chooses it. Either way the feedback is part of the state.
+
+        Returns
+        -------
+        applied : bool
+            False, with no change, when the situation is unknown, the word was not heard in it or
+            none of ``percepts`` was perceived in it.
+        """
+        record = self._situations.get(str(situation))
+        c = self._counts
+        if record is None:
+            return False
+        u = c.unit_index.get(str(word).lower(), -1)
+        if u < 0 and str(word).split():  # a learned phrase: its first word
+            u = c.unit_index.get(str(word).lower().split()[0], -1)
+        if u < 0 or u not in record.raw:
+            return False
+        ps = [c.percept_index[p] for p in dict.fromkeys(map(str, percepts)) if c.percept_index.get(p, -1) in record.percepts]
+        if not ps:
+            return False
+        if correct:
+            ev = self._strategy.scores()
+            ps = [max(ps, key=lambda p: (ev[u, p], -c.ranks().percept_rank[p]))]
+            for key in [k for k in self._feedback if k[0] == u and self._feedback[k][0]]:
+                del self._feedback[key]  # one confirmed grounding per word: the latest
+        for p in ps:
+            self._feedback.pop((u, p), None)
+            self._feedback[(u, p)] = [bool(correct), float(c.wp[u, p])]
+        self._grounding = None
+        return True
+
+    def percepts_of(self, situation: str) -> list[str] | None:
+        """The percepts a learned situation has now (None for an unknown situation)."""
+        record = self._situations.get(str(situation))
+        return None if record is None else [self._counts.percepts[p] for p in record.percepts]
+
+    def _feedback_rules(self) -> tuple[dict[int, int], set[tuple[int, int]]]:
+        """The confirmed pairs (unit -> percept) and the rejections still standing (no new
+        evidence for the pair since)."""
+        confirmed, rejected = {}, set()
+        wp = self._counts.wp
+        for (u, p), (ok, at) in self._feedback.items():
+            if ok:
+                confirmed[u] = p
+            elif wp[u, p] <= at:
+                rejected.add((u, p))
+        return confirmed, rejected
 
     # ------------------------------------------------------------------ grounding
     def ground(self) -> None:
@@ -258,9 +344,57 @@ class CrossSituationalLearner:
         aux = c.auxiliary_mask(self.params["aux_factor"]) & visible
         nonref = self._strategy.nonreferential_mask(visible) & ~aux
         content = visible & ~aux & ~nonref
-        w2p, rounds, p2w = self._strategy.select(content)
-        self._grounding = Grounding(w2p, rounds, p2w, aux, nonref, visible, phrases)
+        k = self._one_shot_max()
+        rare = content & (c.wo[:nw] <= k) if k > 0 else np.zeros(nw, dtype=bool)
+        confirmed, rejected = self._feedback_rules()
+        w2p, rounds, p2w = self._strategy.select(content & ~rare, rejected)
+        confidence: dict[int, float] = {}
+        if rare.any():
+            w2p, confidence = ground_rare(np.flatnonzero(rare).tolist(), self._heard_in,
+                                          self._strategy.fresh_shares, len(c.percepts), w2p)
+            for u, p in rejected:
+                if w2p[u] == p:
+                    w2p[u] = -1
+                    confidence.pop(u, None)
+            # a percept no frequent word names is named by its one-shot word (the most
+            # confident, then the first in name order)
+            ranks = c.ranks().unit_rank
+            for u in sorted(confidence, key=lambda u: (-confidence[u], ranks[u])):
+                p = w2p[u]
+                if p2w[p] < 0:
+                    p2w[p] = u
+        senses = {}
+        if self.mode == "refined" and int(self.params["sense_min_count"]) > 0:
+            senses, replaced = self._senses.senses(np.flatnonzero((w2p >= 0) & ~rare), w2p, self._heard_in,
+                                                   int(self.params["sense_min_count"]))
+            for u, p in replaced.items():
+                if (u, p) in rejected:
+                    continue
+                if p2w[w2p[u]] == u:
+                    p2w[w2p[u]] = -1
+                w2p[u] = p
+        for u, p in confirmed.items():  # the tutor's word over the learner's
+            if u < nw and content[u]:
+                if w2p[u] >= 0 and p2w[w2p[u]] == u:
+                    p2w[w2p[u]] = -1
+                w2p[u] = p
+                confidence.pop(u, None)
+                if p2w[p] < 0:
+                    p2w[p] = u
+                if u in senses:
+                    senses[u] = [q for q in senses[u] if q != p]
+        self._grounding = Grounding(w2p, rounds, p2w, aux, nonref, visible, phrases, confidence, senses)
         return self._grounding
+
+    def _confidences(self, g: Grounding, us: np.ndarray, ps: np.ndarray, by: np.ndarray) -> list[float]:
+        """Confidence of the pairs ``(us[i], ps[i])``: score over ``by`` (``WO`` or ``PO``), and for a
+        one-shot word the share :func:`ground_rare` gave it."""
+        conf = (self._strategy.scores()[us, ps] / np.maximum(by, 1)).tolist()
+        if g.one_shot:
+            for i, u in enumerate(us.tolist()):
+                if u in g.one_shot:
+                    conf[i] = g.one_shot[u]
+        return conf
 
     def mappings(self) -> dict:
         """The current mappings.
@@ -268,25 +402,31 @@ class CrossSituationalLearner:
         Returns
         -------
         mappings : dict
-            ``{"situations": int, "words": {word: {"percept", "count", "confidence"}},
+            ``{"situations": int, "words": {word: {"percept", "count", "confidence", "senses"}},
             "percepts": {percept: {"word", "count", "confidence"}}, "auxiliary": [...],
             "phrases": [...]}`` with ``count`` the word-percept co-occurrence count and
-            ``confidence`` in [0, 1]. Words carry their phrase form ("lift up").
+            ``confidence`` in [0, 1]. ``senses`` lists every percept the word is grounded in as
+            ``{"percept", "count", "confidence"}``, the first sense (``percept``) first: more than
+            one for a homonym. Words carry their phrase form ("lift up").
         """
         g = self._ground()
         c = self._counts
-        table = self._strategy.scores()
         names = c.display_names(g.phrases)
         us = np.flatnonzero(g.w2p >= 0)
         ps = g.w2p[us]
         counts = np.rint(c.wp[us, ps]).astype(np.int64).tolist()
-        conf = (table[us, ps] / np.maximum(c.wo[us], 1)).tolist()
-        words = {names[u]: {"percept": c.percepts[p], "count": n, "confidence": f}
+        conf = self._confidences(g, us, ps, c.wo[us])
+        words = {names[u]: {"percept": c.percepts[p], "count": n, "confidence": f,
+                            "senses": [{"percept": c.percepts[p], "count": n, "confidence": f}]}
                  for u, p, n, f in zip(us.tolist(), ps.tolist(), counts, conf)}
+        table = self._strategy.scores()
+        for u, more in g.senses.items():
+            words[names[u]]["senses"] += [{"percept": c.percepts[p], "count": int(round(c.wp[u, p])),
+                                           "confidence": float(table[u, p] / max(c.wo[u], 1))} for p in more]
         ps = np.flatnonzero(g.p2w >= 0)
         us = g.p2w[ps]
         counts = np.rint(c.wp[us, ps]).astype(np.int64).tolist()
-        conf = (table[us, ps] / np.maximum(c.po[ps], 1)).tolist()
+        conf = self._confidences(g, us, ps, c.po[ps])
         percepts = {c.percepts[p]: {"word": names[u], "count": n, "confidence": f}
                     for u, p, n, f in zip(us.tolist(), ps.tolist(), counts, conf)}
         auxiliary = sorted(c.unit_name(int(u)) for u in np.flatnonzero(g.auxiliary | g.nonreferential))
@@ -332,7 +472,7 @@ class CrossSituationalLearner:
         w2p = g.w2p.copy()
         us = np.flatnonzero(w2p >= 0)
         confidence = np.zeros(len(w2p))
-        confidence[us] = self._strategy.scores()[us, w2p[us]] / np.maximum(c.wo[us], 1)
+        confidence[us] = self._confidences(g, us, w2p[us], c.wo[us])
         view = LexiconView(
             mappings=self.mappings(), unit_index=dict(c.unit_index), multiword=c.multiword.copy(),
             phrases=g.phrases, names=names,

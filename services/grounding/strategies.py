@@ -74,13 +74,18 @@ class Strategy(ABC):
         """The table of pair scores, float (unit_capacity, percept_capacity): the confidence of
         a pair is its score over ``WO`` (or ``PO``)."""
 
+    def fresh_shares(self, unit: int, record: SituationRecord) -> tuple[np.ndarray, np.ndarray]:
+        """The shares a new word would get of the situation's percepts (refined mode only)."""
+        raise NotImplementedError("one-shot words are a refined-mode rule")
+
     def nonreferential_mask(self, visible: np.ndarray) -> np.ndarray:
         """Words judged to refer to nothing, bool (n_units,)."""
         return np.zeros(len(self.counts.units), dtype=bool)
 
     @abstractmethod
-    def select(self, content: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Ground the ``content`` units (bool (n_units,)).
+    def select(self, content: np.ndarray, rejected: set = frozenset()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Ground the ``content`` units (bool (n_units,)); no pair of ``rejected`` (a set of
+        ``(unit, percept)``, the tutor's rejections) is a candidate.
 
         Returns
         -------
@@ -105,7 +110,7 @@ class PaperStrategy(Strategy):
     def scores(self) -> np.ndarray:
         return self.counts.wp
 
-    def select(self, content):
+    def select(self, content, rejected=frozenset()):
         c = self.counts
         nw, npc = len(c.units), len(c.percepts)
         ranks = c.ranks()
@@ -115,6 +120,9 @@ class PaperStrategy(Strategy):
         ri, pj = np.nonzero(sub > 0)
         wi = rows[ri]
         s = sub[ri, pj]
+        if rejected:
+            keep = _not_rejected(wi, pj, rejected)
+            wi, pj, s = wi[keep], pj[keep], s[keep]
         order = sort_pairs(wi, pj, s, word_rank, percept_rank)
         w2p, rnd = exclusive_rounds(wi[order], pj[order], nw, npc)
         # percept -> word: one exclusive round from the percepts' side, pairs scored by WP / PO,
@@ -246,6 +254,33 @@ class RefinedStrategy(Strategy):
         self.ev_row[units] += a.sum(axis=1)
         return Contribution(units, a, an)
 
+    def fresh_shares(self, unit: int, record: SituationRecord) -> tuple[np.ndarray, np.ndarray]:
+        """The share of each of the situation's percepts that ``unit`` would get now if it had no
+        evidence yet, against the other (non-auxiliary) words of the situation and the null word
+        with their current evidence (:mod:`services.grounding.one_shot`).
+
+        Returns
+        -------
+        percepts : ndarray of int, shape (k,)
+        shares : ndarray of float, shape (k,)
+        """
+        p = np.asarray(record.percepts, dtype=np.int64)
+        if not len(p):
+            return p, np.zeros(0)
+        c = self.counts
+        _, head_of = c.phrases.chains()
+        aux = c.auxiliary_mask(self.params["aux_factor"])
+        head = head_of.get(unit, unit)
+        others = [u for u in dict.fromkeys(head_of.get(v, v) for v in record.raw) if u != head and not aux[u]]
+        lam = float(self.params["smoothing"])
+        beta = max(len(c.percepts), 1)
+        q0 = 1.0 / beta  # (0 + lam) / (0 + beta * lam): a word with no evidence
+        z = q0 + float(self.params["null_word"]) * (self.ev_null[p] + lam) / (self.ev_null_total + beta * lam)
+        if others:
+            h = np.asarray(others)
+            z = z + ((self.ev[np.ix_(h, p)] + lam) / (self.ev_row[h, None] + beta * lam)).sum(axis=0)
+        return p, q0 / z
+
     def _remove_evidence(self, pids: list[int], contribution: Contribution | None) -> None:
         if contribution is None:
             return
@@ -295,7 +330,7 @@ class RefinedStrategy(Strategy):
         self._cand_p[rows, :m] = np.where(ok, order, -1)
         self._cand_s[rows, :m] = np.where(ok, top, 0.0)
 
-    def select(self, content):
+    def select(self, content, rejected=frozenset()):
         nw, npc = len(self.counts.units), len(self.counts.percepts)
         self._refresh_rows()
         # rows in name order, each row's candidates by score then percept name: a stable sort
@@ -307,6 +342,9 @@ class RefinedStrategy(Strategy):
         wi = np.broadcast_to(rows[:, None], cp.shape)[ok]
         pj = cp[ok]
         s = self._cand_s[rows][ok]
+        if rejected:
+            keep = _not_rejected(wi, pj, rejected)
+            wi, pj, s = wi[keep], pj[keep], s[keep]
         order = np.argsort(-s, kind="stable")
         ws, ps = wi[order], pj[order]
         w2p, rnd = exclusive_rounds(ws, ps, nw, npc)
@@ -340,6 +378,12 @@ class RefinedStrategy(Strategy):
             self.ev_null[:npc] = state["ev_null"]
             self.ev_null_total = float(state["ev_null_total"])
         self._dirty = set(range(nw))
+
+
+def _not_rejected(words: np.ndarray, percepts: np.ndarray, rejected: set) -> np.ndarray:
+    """Mask of the pairs not in ``rejected``, bool (E,)."""
+    return np.fromiter(((int(w), int(p)) not in rejected for w, p in zip(words, percepts)), dtype=bool,
+                       count=len(words))
 
 
 STRATEGIES: dict[str, type[Strategy]] = {"refined": RefinedStrategy, "paper": PaperStrategy}
