@@ -13,7 +13,8 @@ def start(session, keys, args, log):
 
     topics, cutter = build_cutter(args, log)
     return Ros2Node(session, keys, topics, cutter, log, domain=args.domain,
-                    mappings_topic=args.mappings_topic or None)
+                    mappings_topic=args.mappings_topic or None, node_name=args.node_name,
+                    ros_namespace=args.ros_namespace, bridge=args.bridge)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -23,8 +24,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mappings-topic", default="/groundling/mappings", metavar="TOPIC",
                         help="ROS topic (std_msgs/String, JSON) the lexicon is published on after each situation; "
                              "'' for none")
+    parser.add_argument("--node-name", default="groundling", metavar="NAME",
+                        help="the node's name in the ROS graph (ros2 node list)")
+    parser.add_argument("--ros-namespace", default="/", metavar="NS", help="the node's ROS namespace")
+    parser.add_argument("--bridge", nargs="?", const="", default=None, metavar="NS",
+                        help="read zenoh-bridge-ros2dds keys (the topic name alone, under the bridge's namespace NS "
+                             "when given) instead of rmw_zenoh's; no liveliness tokens then")
     add_cutter_arguments(parser)
     args = parser.parse_args(argv)
+    if not args.node_name or "/" in args.node_name or not args.ros_namespace.startswith("/"):
+        parser.error("--node-name is a name without '/', --ros-namespace starts with '/'")
     try:
         build_cutter(args, None)
     except (OSError, ValueError) as exc:

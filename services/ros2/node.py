@@ -8,10 +8,15 @@ header; the attachment (33 bytes) holds the publisher's sequence number (int64),
 timestamp (int64 ns) and its GID (a length byte, 16 bytes). The sequence numbers reveal lost
 messages (logged); the source timestamp is the time of messages without a header.
 
-Seen from ROS: after each situation grounding learned (``grounding/updates``), the lexicon goes out
+Seen from ROS: the node declares rmw_zenoh's liveliness tokens (:mod:`services.ros2.graph`) for
+itself, each subscription and the lexicon's publisher, so ``ros2 node list`` and ``ros2 topic
+info`` show it. After each situation grounding learned (``grounding/updates``), the lexicon goes out
 on ``/groundling/mappings`` as a ``std_msgs/msg/String`` holding the Mappings as JSON, on that
 topic's rmw_zenoh key with rmw_zenoh's attachment, so that a ROS node subscribing to it gets what
 was learned.
+
+With ``bridge``, the node reads zenoh-bridge-ros2dds's keys instead: the topic name alone (under
+the bridge's namespace), CDR payloads without an attachment.
 
 The Zenoh callbacks only queue the sample; one worker thread decodes, converts, feeds the
 :class:`~services.ros2.situations.SituationCutter` and publishes each closed situation, and lets
@@ -21,7 +26,6 @@ robot time pass when nothing arrives so that timeouts fire.
 from __future__ import annotations
 
 import logging
-import os
 import queue
 import struct
 import threading
@@ -35,17 +39,12 @@ from common.messages import Mappings
 from common.wire import ContractError, dumps_json, unpackb
 from services.ros2 import convert
 from services.ros2.bags import feed
+from services.ros2.graph import HUMBLE_HASH, PUBLISHER, SUBSCRIPTION, NodeName, dds_type, gid
 from services.ros2.replay import RobotPublisher
 from services.ros2.situations import SituationCutter
 from services.ros2.topics import TYPES, TopicMap
 
 ATTACHMENT = struct.Struct("<qqB16s")  # sequence number, source timestamp ns, GID length, GID
-
-
-def dds_type(msgtype: str) -> str:
-    """rmw_zenoh's name of a message type: ``sensor_msgs/msg/JointState`` -> ``sensor_msgs::msg::dds_::JointState_``."""
-    pkg, kind, name = msgtype.split("/")
-    return f"{pkg}::{kind}::dds_::{name}_"
 
 
 def topic_key(domain: int, topic: str, msgtype: str, type_hash: str = "*") -> str:
@@ -66,6 +65,12 @@ def parse_attachment(att: bytes | None) -> tuple[int, int, bytes] | None:
     return seq, ts, gid[:n]
 
 
+def bridge_key(namespace: str, topic: str) -> str:
+    """zenoh-bridge-ros2dds's key of a topic: its name without the leading and trailing slash,
+    under the bridge's ``namespace`` when it has one (no domain, no type)."""
+    return "/".join(p for p in (namespace.strip("/"), topic.strip("/")) if p)
+
+
 class Ros2Node:
     """Subscribes to the topic map's topics on rmw_zenoh keys and publishes cut situations.
 
@@ -80,11 +85,19 @@ class Ros2Node:
         The ROS domain ID (``ROS_DOMAIN_ID``).
     idle : float
         Seconds without a message after which robot time is advanced by the wall clock.
+    mappings_topic : str or None
+        The ROS topic of the lexicon; None: not published.
+    node_name, ros_namespace : str
+        The node's name and namespace in the ROS graph (its liveliness tokens).
+    bridge : str or None
+        Read zenoh-bridge-ros2dds keys under this bridge namespace (``''``: none) instead of
+        rmw_zenoh's; the bridge has its own discovery, so no liveliness token is declared.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, topics: TopicMap, cutter: SituationCutter,
                  log: logging.Logger, domain: int = 0, idle: float = 0.5,
-                 mappings_topic: str | None = "/groundling/mappings"):
+                 mappings_topic: str | None = "/groundling/mappings", node_name: str = "groundling",
+                 ros_namespace: str = "/", bridge: str | None = None):
         self.topics, self.cutter, self.log, self.idle = topics, cutter, log, idle
         self.publisher = RobotPublisher(session, keys)
         self.queue: queue.Queue = queue.Queue(maxsize=10_000)
@@ -94,30 +107,62 @@ class Ros2Node:
         self.published = 0
         self.worker = threading.Thread(target=self._work, name="ros2-worker", daemon=True)
         self.worker.start()
-        self.subscribers = []
+        self.subscribers, self.tokens = [], []
+        graph = NodeName(domain, str(session.info.zid()), node_name, ros_namespace) if bridge is None else None
+        self._next_id = 1
+        if graph is not None:
+            self._token(session, graph.node_token())
         for kind, topic in topics.topics.items():
             if topic is None:
+                continue
+            if bridge is not None:
+                # one key for every type of the topic: the worker decodes with each in turn
+                key = bridge_key(bridge, topic)
+                self.subscribers.append(session.declare_subscriber(
+                    key, lambda s, kind=kind: self._on_sample(kind, TYPES[kind], s)))
+                log.info("subscribed to %s (%s input, zenoh-bridge-ros2dds)", key, kind)
                 continue
             for msgtype in TYPES[kind]:
                 key = topic_key(domain, topic, msgtype)
                 self.subscribers.append(session.declare_subscriber(
-                    key, lambda s, kind=kind, msgtype=msgtype: self._on_sample(kind, msgtype, s)))
+                    key, lambda s, kind=kind, msgtype=msgtype: self._on_sample(kind, (msgtype,), s)))
                 log.info("subscribed to %s (%s input)", key, kind)
+            # the graph shows one type per subscription: the input's first (a Twist for the base)
+            self._token(session, graph.endpoint_token(self._entity_id(), SUBSCRIPTION, topic, TYPES[kind][0],
+                                                      self._type_hash(TYPES[kind][0])))
         self._mappings_pub = self._updates_sub = None
         if mappings_topic:
-            store = convert.typestore(topics.distro)
-            type_hash = store.hash_rihs01(convert.STRING) if topics.distro != "humble" else "TypeHashNotSupported"
-            key = topic_key(domain, mappings_topic, convert.STRING, type_hash)
+            self._mappings_seq = 0
+            if bridge is None:
+                key = topic_key(domain, mappings_topic, convert.STRING, self._type_hash(convert.STRING))
+                token = graph.endpoint_token(self._entity_id(), PUBLISHER, mappings_topic, convert.STRING,
+                                             self._type_hash(convert.STRING))
+                self._token(session, token)
+                self._gid = gid(token)
+            else:
+                key, self._gid = bridge_key(bridge, mappings_topic), None
             self._mappings_pub = session.declare_publisher(key)
-            self._mappings_seq, self._gid = 0, os.urandom(16)
             self._mappings_lock = threading.Lock()
             self._updates_sub = session.declare_subscriber(keys.updates, self._on_update)
             log.info("publishing the lexicon on %s", key)
 
-    def _on_sample(self, kind: str, msgtype: str, sample: zenoh.Sample) -> None:
+    def _type_hash(self, msgtype: str) -> str:
+        if self.topics.distro == "humble":
+            return HUMBLE_HASH
+        return convert.typestore(self.topics.distro).hash_rihs01(msgtype)
+
+    def _entity_id(self) -> int:
+        self._next_id += 1
+        return self._next_id - 1
+
+    def _token(self, session: zenoh.Session, key: str) -> None:
+        self.tokens.append(session.liveliness().declare_token(key))
+        self.log.info("in the ROS graph as %s", key)
+
+    def _on_sample(self, kind: str, msgtypes: tuple[str, ...], sample: zenoh.Sample) -> None:
         att = sample.attachment.to_bytes() if sample.attachment is not None else None
         try:
-            self.queue.put_nowait((kind, msgtype, str(sample.key_expr), sample.payload.to_bytes(), att))
+            self.queue.put_nowait((kind, msgtypes, str(sample.key_expr), sample.payload.to_bytes(), att))
         except queue.Full:
             self.log.error("%s: queue full, message dropped", sample.key_expr)
 
@@ -131,14 +176,17 @@ class Ros2Node:
         msg = convert.typestore(self.topics.distro).types[convert.STRING](data=dumps_json(d).decode())
         with self._mappings_lock:
             self._mappings_seq += 1
-            self._mappings_pub.put(convert.encode(msg, convert.STRING, self.topics.distro),
-                                   attachment=attachment(self._mappings_seq, time.time_ns(), self._gid))
+            payload = convert.encode(msg, convert.STRING, self.topics.distro)
+            if self._gid is None:  # the bridge's keys carry no attachment
+                self._mappings_pub.put(payload)
+            else:
+                self._mappings_pub.put(payload, attachment=attachment(self._mappings_seq, time.time_ns(), self._gid))
 
     def _work(self) -> None:
         robot_now, wall_at = None, time.monotonic()
         while not self.stopping.is_set():
             try:
-                kind, msgtype, key, payload, att = self.queue.get(timeout=self.idle)
+                kind, msgtypes, key, payload, att = self.queue.get(timeout=self.idle)
             except queue.Empty:
                 if robot_now is not None:
                     self._publish(self.cutter.advance(robot_now + time.monotonic() - wall_at))
@@ -147,10 +195,15 @@ class Ros2Node:
             if meta is not None:
                 self._check_gap(key, *meta)
             arrival = meta[1] * 1e-9 if meta is not None and meta[1] > 0 else time.time()
-            try:
-                msg = convert.decode(payload, msgtype, self.topics.distro)
-            except ValueError as exc:
-                self.log.error("%s: %s", key, exc)
+            msg = errors = None
+            for msgtype in msgtypes:
+                try:
+                    msg = convert.decode(payload, msgtype, self.topics.distro)
+                    break
+                except ValueError as exc:
+                    errors = exc if errors is None else f"{errors}; {exc}"
+            if msg is None:
+                self.log.error("%s: %s", key, errors)
                 continue
             try:
                 self._publish(feed(self.cutter, kind, arrival, msg, self.topics, self.log))
@@ -171,7 +224,7 @@ class Ros2Node:
             self.published += 1
 
     def close(self) -> None:
-        for s in self.subscribers + [x for x in (self._updates_sub, self._mappings_pub) if x is not None]:
+        for s in self.subscribers + self.tokens + [x for x in (self._updates_sub, self._mappings_pub) if x is not None]:
             s.undeclare()
         self.stopping.set()
         self.worker.join(timeout=5)
