@@ -31,6 +31,48 @@ def recording(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.fixture(scope="module")
+def ros1_recording(tmp_path_factory) -> Path:
+    """The same situations as a ROS 1 bag (rosbags' rosbag1 writer, Noetic's message definitions):
+    PointCloud2, JointState, Twist and String on the same topics, headers with ``seq``."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    path = tmp_path_factory.mktemp("ros1") / "scenario.bag"
+    store = get_typestore(Stores.ROS1_NOETIC)
+    seq, now = {}, [None]
+    # ROS 1's Header has a seq: the simulator's message builders get a Header that fills it in
+    T = dict(store.types, **{"std_msgs/msg/Header": lambda **kw: store.types["std_msgs/msg/Header"](
+        seq=seq[now[0]], **kw)})
+    types = {"cloud": "sensor_msgs/msg/PointCloud2", "joints": "sensor_msgs/msg/JointState",
+             "base": "geometry_msgs/msg/Twist", "utterance": "std_msgs/msg/String"}
+    seq.update(dict.fromkeys(types, 0))
+    v3 = T["geometry_msgs/msg/Vector3"]
+    with Writer(path) as writer:
+        conns = {k: writer.add_connection(simbag.TOPICS[k], types[k], typestore=store) for k in types}
+        for stamp, kind, payload in simbag.scenario_events(Scenario(0), 0, N, 1.8e9):
+            now[0] = kind
+            if kind == "utterance":
+                msg = T["std_msgs/msg/String"](data=payload)
+            elif kind == "cloud":
+                msg = simbag.pointcloud2(T, *payload, stamp=stamp, frame_id="head_rgbd_sensor_rgb_frame")
+            elif kind == "joints":
+                msg = T["sensor_msgs/msg/JointState"](
+                    header=simbag.header(T, stamp), name=list(simbag.HSR_JOINTS),
+                    position=np.array([payload.get(j, 0.0) for j in simbag.HSR_JOINTS], dtype=np.float64),
+                    velocity=np.zeros(0), effort=np.zeros(0))
+            else:
+                msg = T["geometry_msgs/msg/Twist"](linear=v3(x=payload, y=0.0, z=0.0), angular=v3(x=0.0, y=0.0, z=0.0))
+            writer.write(conns[kind], int(round(stamp * 1e9)), store.serialize_ros1(msg, types[kind]))
+            seq[kind] += 1
+    assert seq["utterance"] == N and seq["cloud"] == N
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([path]) as reader:  # a ROS 1 bag, with ROS 1's message definitions inside
+        assert not reader.is2 and "uint32 seq" in reader.connections[0].msgdef.data
+    return path
+
+
 def _cut(path, topics=None):
     topics = topics or TopicMap()
     return [s for _, s in cut_bag(path, topics, SituationCutter("hsr1", None, topics.joint_map, LOG), LOG)]
@@ -64,6 +106,10 @@ def test_a_written_bag_replays_to_the_simulators_situations(recording):
     _check_against_the_simulator(_cut(recording))
 
 
+def test_a_ros1_bag_replays_to_the_simulators_situations(ros1_recording):
+    _check_against_the_simulator(_cut(ros1_recording))
+
+
 def test_a_rosbag2_directory_with_sqlite3_storage_and_humble(tmp_path):
     path = tmp_path / "scenario"
     simbag.write_bag(path, Scenario(0), 0, N, t0=1.8e9, distro="humble", storage="sqlite3")
@@ -92,7 +138,9 @@ def test_a_topic_map_naming_missing_topics_or_wrong_types_says_so(recording, cap
         TopicMap.from_file(f)
 
 
-def test_replay_bag_publishes_the_situations_on_robot_keys(recording, router, zsession):
+@pytest.mark.parametrize("which", ["rosbag2", "ros1"])
+def test_replay_bag_publishes_the_situations_on_robot_keys(which, request, router, zsession):
+    recording = request.getfixturevalue({"rosbag2": "recording", "ros1": "ros1_recording"}[which])
     keys = Keys("hsr1")
     got, subs = listen_robot(zsession, keys)
     res = subprocess.run([sys.executable, "-m", "deploy.cli", "replay-bag", str(recording), "--connect", router,
