@@ -33,14 +33,11 @@ from common.wire import unpackb  # noqa: E402
 from common.zenoh_config import build_config  # noqa: E402
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("bag")
-    ap.add_argument("--rate", type=float, default=20.0)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--settle", type=float, default=120.0, help="seconds to wait for grounding after the replay")
-    args = ap.parse_args()
+def replay_scenario(bag: str, rate: float = 20.0, seed: int = 0, settle: float = 120.0) -> dict:
+    """Replay ``bag`` into a fresh one-host stack; what was cut, grounded and learned (module doc).
 
+    ``tests/test_ros2_bag.py`` runs this on a few situations; this script on the whole scenario.
+    """
     from deploy.demo import query_mappings
     from deploy.launcher import Stack
     from experiments.paper import majority_concepts, score_mappings
@@ -83,11 +80,11 @@ def main() -> int:
         subs = [session.declare_subscriber(keys.utterance, on_utterance),
                 session.declare_subscriber(keys.clusters, on_clusters),
                 session.declare_subscriber(keys.updates, on_update)]
-        res = subprocess.run([sys.executable, "-m", "deploy.cli", "replay-bag", args.bag, "--connect", endpoint,
-                              "--rate", str(args.rate), "--log-level", "WARNING"], cwd=REPO,
+        res = subprocess.run([sys.executable, "-m", "deploy.cli", "replay-bag", str(bag), "--connect", endpoint,
+                              "--rate", str(rate), "--log-level", "WARNING"], cwd=REPO,
                              capture_output=True, text=True)
         replay_seconds = time.monotonic() - t0
-        deadline = time.monotonic() + args.settle
+        deadline = time.monotonic() + settle
         while time.monotonic() < deadline:
             with lock:
                 if order and grounded[0] >= len(order):
@@ -97,7 +94,7 @@ def main() -> int:
         mappings = query_mappings(session, keys)
         for s in subs:
             s.undeclare()
-    scenario = Scenario(args.seed)
+    scenario = Scenario(seed)
     truth = {sid: scenario[k].truth for k, sid in enumerate(order)}
     majority = majority_concepts({sid: p for sid, p in percepts.items() if sid in truth}, truth)
     lexicon: dict[str, str] = {}
@@ -106,12 +103,23 @@ def main() -> int:
             lexicon.setdefault(unit, concept)
     correct, false = score_mappings(mappings, majority, lexicon)
     texts_match = texts == [scenario[k].text for k in range(len(texts))]
-    print(json.dumps({"replay_exit": res.returncode, "replay_stderr_tail": res.stderr.splitlines()[-3:],
-                      "situations_cut": len(order), "situations_grounded": mappings["situations"],
-                      "vocabulary": len(lexicon), "correct_mappings": correct, "false_mappings": false,
-                      "texts_match": texts_match, "seconds": round(time.monotonic() - t0, 1),
-                      "replay_seconds": round(replay_seconds, 1)}, indent=1))
     shutil.rmtree(run_dir, ignore_errors=True)
+    return {"replay_exit": res.returncode, "replay_stderr_tail": res.stderr.splitlines()[-3:],
+            "situations_cut": len(order), "situations_grounded": mappings["situations"],
+            "situations_with_percepts": sum(1 for sid in order if percepts.get(sid)),
+            "vocabulary": len(lexicon), "correct_mappings": correct, "false_mappings": false,
+            "texts_match": texts_match, "seconds": round(time.monotonic() - t0, 1),
+            "replay_seconds": round(replay_seconds, 1)}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("bag")
+    ap.add_argument("--rate", type=float, default=20.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--settle", type=float, default=120.0, help="seconds to wait for grounding after the replay")
+    args = ap.parse_args()
+    print(json.dumps(replay_scenario(args.bag, args.rate, args.seed, args.settle), indent=1))
     return 0
 
 

@@ -166,3 +166,18 @@ def test_replay_bag_reports_a_missing_or_unreadable_bag(tmp_path, router):
         res = subprocess.run([sys.executable, "-m", "deploy.cli", "replay-bag", str(path), "--connect", router,
                               "--linger", "0", "--wait", "0"], cwd=REPO, capture_output=True, text=True, timeout=120)
         assert res.returncode == 1 and str(path) in res.stderr, res.stderr
+
+
+def test_a_reduced_scenario_bag_replayed_into_the_whole_stack(tmp_path):
+    """The whole-scenario replay (``benchmarks/ros2_replay_scenario.py``) on its first 10
+    situations: ``groundling up``'s one-host stack from empty state, ``replay-bag`` into it; every
+    situation cut once, in order, clustered and grounded."""
+    from benchmarks.ros2_replay_scenario import replay_scenario
+
+    n = 10
+    path = tmp_path / "scenario.mcap"
+    simbag.write_bag(path, Scenario(0), 0, n, t0=1.8e9)
+    result = replay_scenario(str(path), rate=0, settle=60)
+    assert result["replay_exit"] == 0, result
+    assert result["situations_cut"] == n and result["texts_match"], result
+    assert result["situations_with_percepts"] == n and result["situations_grounded"] == n, result
