@@ -22,7 +22,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "interpret": ("deploy.client", "ground an instruction word by word"),
     "say": ("deploy.client", "publish an utterance for a situation"),
     "simulate": ("services.simulator.cli", "the simulated robot, publishing on robot/*"),
-    "replay-bag": ("services.ros2.replay", "play a rosbag2 (MCAP, sqlite3) or ROS 1 bag into the stack, situations cut from its streams"),
+    "replay-bag": ("deploy.replay_bag", "play a rosbag2 (MCAP, sqlite3) or ROS 1 bag into the stack, situations cut from its streams"),
     "replay": ("services.perception.cli", "publish recorded PCD clouds on robot/cloud"),
     "vfh": ("services.perception.cli", "the VFH of one object cloud"),
     "evaluate-segmentation": ("services.perception.evaluation", "segment labelled PCD scenes; precision, recall, F1"),

@@ -94,6 +94,8 @@ class StackView:
         self._chunks: set[tuple] = set()  # joint chunks shown (a re-sent one is not shown again)
         self._starts: dict[str, float] = {}  # first sample time of each situation's action
         self._words: dict[str, str] = {}  # percept -> grounded word
+        self._heard: set[str] = set()  # situations whose utterance was seen
+        self._clustered_at = self._mapped_at = 0.0  # monotonic times of the last clusters, mappings
         self._pipeline = None
         if segment:
             from services.perception.pipeline import PerceptionPipeline
@@ -174,6 +176,7 @@ class StackView:
 
     def on_utterance(self, msg: Utterance) -> None:
         with self._lock:
+            self._heard.add(msg.situation)
             self._at(msg.situation)
             self.rr.log("situation/utterance", self.rr.TextLog(f"{msg.situation}: {msg.text}"), recording=self.rec)
 
@@ -181,6 +184,7 @@ class StackView:
         rr = self.rr
         with self._lock:
             self._at(msg.situation)
+            self._clustered_at = time.monotonic()
             self._percepts[msg.situation] = list(msg.percepts)
             lines = [f"{msg.situation}: {' '.join(msg.percepts) or '(no percept)'} (revision {msg.revision})"]
             for sid, plist in msg.relabeled.items():
@@ -192,6 +196,7 @@ class StackView:
     def on_mappings(self, m: Mappings) -> None:
         rr = self.rr
         with self._lock:
+            self._mapped_at = time.monotonic()
             words = {w: e.get("percept") for w, e in m.words.items()}
             self._words = {p: e.get("word") for p, e in m.percepts.items() if e.get("word")}
             grounded = sum(1 for p in words.values() if p)
@@ -213,6 +218,18 @@ class StackView:
                 rr.log(f"scene/objects/{modality}",
                        rr.AnnotationContext([(i, f"{modality}:{i} {self._words[f'{modality}:{i}']}") for i in ids]),
                        static=True, recording=self.rec)
+
+    def caught_up(self) -> bool:
+        """Every situation heard is clustered and a lexicon came after the last clustering."""
+        with self._lock:
+            return bool(self._heard) and self._heard <= set(self._percepts) and self._mapped_at > self._clustered_at
+
+    def wait_caught_up(self, timeout: float, interval: float = 0.1) -> bool:
+        """Wait up to ``timeout`` s for :meth:`caught_up`; its last value."""
+        deadline = time.monotonic() + timeout
+        while not self.caught_up() and time.monotonic() < deadline:
+            time.sleep(interval)
+        return self.caught_up()
 
     def _log_percept_points(self, situation: str) -> None:
         """Each object's points by its shape and colour percept, once both the cloud and the

@@ -82,3 +82,38 @@ def test_the_percept_entities_name_the_grounded_words(recording):
             for infos in cols.get("AnnotationContext:context", []) or []:
                 names += [str(x) for x in (infos or [])]
     assert any("shape:" in n for n in names), names[:5]
+
+
+def test_replay_bag_with_the_view_records_what_the_stack_learns_from_the_bag(tmp_path):
+    """``groundling replay-bag BAG --view-save FILE.rrd`` into a running one-host stack: one cloud
+    per situation of the bag, its utterances, the lexicon after the last one; no truth, so no
+    correct/false series."""
+    from deploy.launcher import Stack
+    from services.simulator import bag as simbag
+    from services.simulator.scenario import Scenario
+
+    n = 3
+    bag, rrd = tmp_path / "s.mcap", tmp_path / "replay.rrd"
+    simbag.write_bag(bag, Scenario(0), 0, n, t0=1.8e9)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with Stack("one-host", listen=[endpoint], run_dir=tmp_path / "run", state_dir=tmp_path / "state"):
+        r = subprocess.run([sys.executable, "-m", "deploy.cli", "replay-bag", str(bag), "--connect", endpoint,
+                            "--rate", "0", "--linger", "0", "--view-save", str(rrd), "--view-wait", "60"],
+                           cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "had not clustered" not in r.stderr, r.stderr[-3000:]
+    from rerun.chunk import RrdReader
+
+    chunks = [c for c in RrdReader(rrd).stream() if not c.is_empty]
+    paths = {c.entity_path for c in chunks}
+    for entity in ("/scene/cloud", "/scene/boxes", "/scene/objects/shape", "/action/arm_flex",
+                   "/situation/utterance", "/situation/percepts", "/stats/words", "/lexicon"):
+        assert entity in paths, (entity, sorted(paths))
+    assert "/stats/correct" not in paths
+    clouds = [k for c in chunks if c.entity_path == "/scene/cloud" and not c.is_static
+              for k in _columns(c, "situation").get("situation", [])]
+    assert sorted(clouds) == list(range(n))
+    texts = [str(t) for c in chunks if c.entity_path == "/situation/utterance"
+             for batch in _columns(c, "TextLog:text").get("TextLog:text", []) for t in batch]
+    scenario = Scenario(0)
+    assert [t.split(": ", 1)[1] for t in texts] == [scenario[k].text for k in range(n)], texts
