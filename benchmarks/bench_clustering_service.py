@@ -17,6 +17,7 @@ from one invocation. Prints per block of ``--every`` situations: median, p99 and
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import socket
 import subprocess
@@ -55,15 +56,18 @@ def checkout(rev: str, into: Path) -> Path:
     return into / "tree"
 
 
-def run(tree: Path, n: int, rate: float, state: Path, drain: float) -> tuple[np.ndarray, int]:
-    """Latency per situation (NaN when lost) through the clustering service of ``tree``."""
+def run(tree: Path, n: int, rate: float, state: Path, drain: float, attach=None) -> tuple[np.ndarray, int]:
+    """Latency per situation (NaN when lost) through the clustering service of ``tree``;
+    ``attach(endpoint)``, when given, is a context manager held while the service runs (another
+    client of the router: a viewer)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     data = separated(n)
     keys = Keys(None)
     sent = np.full(n, np.nan)
     got = np.full(n, np.nan)
     with zenoh.open(build_config("router", listen=[endpoint])), \
-            zenoh.open(build_config("client", connect=[endpoint])) as session:
+            zenoh.open(build_config("client", connect=[endpoint])) as session, \
+            (attach(endpoint) if attach else contextlib.nullcontext()):
         env = dict(os.environ, PYTHONPATH=str(tree), PYTHONUNBUFFERED="1")
         log = open(state.parent / f"{state.name}.log", "wb")
         proc = subprocess.Popen([sys.executable, "-m", "services.clustering", "--connect", endpoint,

@@ -383,7 +383,7 @@ def _code_root(revision: str, into: Path) -> Path:
 
 
 def bench_service(scenes: list[int], rounds: int, roots: dict[str, Path], log_dir: Path,
-                  timeout: float = 60.0) -> dict:
+                  timeout: float = 60.0, attach=None) -> dict:
     """Cold frames through real perception service processes, one per code root, side by side.
 
     An in-process Zenoh router listens on a free loopback port; each root's ``python -m
@@ -392,7 +392,8 @@ def bench_service(scenes: list[int], rounds: int, roots: dict[str, Path], log_di
     the robot); its PointCloud is encoded beforehand, and the time from the ``put`` on
     ``robot/cloud`` to the arrival of its ``features/object`` is measured. The services take turns
     frame by frame (the order swapped each round) so that both see the same machine load; the
-    first frame of each is a warm-up and not counted.
+    first frame of each is a warm-up and not counted. ``attach(endpoint)``, when given, is a
+    context manager held while the services run (another client of the router: a viewer).
 
     Returns
     -------
@@ -416,7 +417,8 @@ def bench_service(scenes: list[int], rounds: int, roots: dict[str, Path], log_di
     out = {label: {"latency": [], "cpu": [], "objects": []} for label in roots}
     procs, logs = {}, {}
     with zenoh.open(build_config("router", listen=[endpoint])), \
-            zenoh.open(build_config("client", connect=[endpoint])) as session:
+            zenoh.open(build_config("client", connect=[endpoint])) as session, \
+            (attach(endpoint) if attach else contextlib.nullcontext()):
         arrived: dict[str, tuple[float, int]] = {}
         done = threading.Condition()
 
