@@ -40,7 +40,7 @@ import zenoh
 from common import runtime
 from common.keys import Keys
 from common.messages import JointSamples, Mappings, ObjectFeatures, PerceptClusters, PointCloud, Utterance, decode
-from common.wire import ContractError
+from common.wire import ContractError, unpackb
 
 log = logging.getLogger("groundling.view")
 
@@ -91,6 +91,7 @@ class StackView:
         self._order: dict[str, int] = {}
         self._objects: dict[str, tuple[np.ndarray, list[np.ndarray]]] = {}  # points, per-object indices
         self._percepts: dict[str, list[str]] = {}
+        self._object_percepts: dict[str, dict[int, list[str]]] = {}  # situation -> object index -> percepts
         self._chunks: set[tuple] = set()  # joint chunks shown (a re-sent one is not shown again)
         self._starts: dict[str, float] = {}  # first sample time of each situation's action
         self._words: dict[str, str] = {}  # percept -> grounded word
@@ -180,18 +181,36 @@ class StackView:
             self._at(msg.situation)
             self.rr.log("situation/utterance", self.rr.TextLog(f"{msg.situation}: {msg.text}"), recording=self.rec)
 
-    def on_clusters(self, msg: PerceptClusters) -> None:
+    def on_clusters(self, msg: PerceptClusters, objects: dict[int, list[str]] | None = None,
+                    relabeled_objects: dict[str, dict[int, list[str]]] | None = None) -> None:
+        """``objects`` and ``relabeled_objects``: contract v2's per-object percepts (object index ->
+        percepts) of the situation and of relabeled earlier ones, when clustering publishes them."""
         rr = self.rr
         with self._lock:
             self._at(msg.situation)
             self._clustered_at = time.monotonic()
             self._percepts[msg.situation] = list(msg.percepts)
+            if objects is not None:
+                self._object_percepts[msg.situation] = objects
             lines = [f"{msg.situation}: {' '.join(msg.percepts) or '(no percept)'} (revision {msg.revision})"]
+            if objects is not None:
+                lines += [f"  object {k}: {' '.join(p) or '(no percept)'}" for k, p in sorted(objects.items())]
+            redraw = []
             for sid, plist in msg.relabeled.items():
                 self._percepts[sid] = list(plist)
                 lines.append(f"relabeled {sid}: {' '.join(plist)}")
+                redraw.append(sid)
+            for sid, objs in (relabeled_objects or {}).items():
+                self._object_percepts[sid] = objs
+                redraw.append(sid)
             rr.log("situation/percepts", rr.TextLog("\n".join(lines)), recording=self.rec)
             self._log_percept_points(msg.situation)
+            # a relabeled situation's objects are drawn again at its own place on the timeline
+            for sid in dict.fromkeys(redraw):
+                if sid in self._order and sid != msg.situation:
+                    self._at(sid)
+                    self._log_percept_points(sid)
+            self._at(msg.situation)
 
     def on_mappings(self, m: Mappings) -> None:
         rr = self.rr
@@ -233,20 +252,59 @@ class StackView:
 
     def _log_percept_points(self, situation: str) -> None:
         """Each object's points by its shape and colour percept, once both the cloud and the
-        clusters of the situation are in (one object: the situation's percepts are its own)."""
+        clusters of the situation are in: per object from contract v2's ``objects``; without it,
+        for a single-object scene only (its percepts are the situation's)."""
         if situation not in self._objects or situation not in self._percepts:
             return
         pts, members = self._objects[situation]
-        percepts = self._percepts[situation]
-        if len(members) != 1:
-            return  # which percept is which object's needs contract v2's `objects`
+        per_object = self._object_percepts.get(situation)
+        if per_object is None:
+            if len(members) != 1:
+                return  # which percept is whose needs `objects`
+            per_object = {0: self._percepts[situation]}
         for modality in ("shape", "color"):
-            ids = [int(p.split(":")[1]) for p in percepts if p.startswith(modality + ":")]
-            if ids:
-                idx = members[0]
+            idx, ids = [], []
+            for k, percepts in sorted(per_object.items()):
+                found = [int(p.split(":")[1]) for p in percepts if p.startswith(modality + ":")]
+                if found and 0 <= k < len(members):  # an object with no percept (noise) stays uncoloured
+                    idx.append(members[k])
+                    ids.append(np.full(len(members[k]), found[0], np.uint16))
+            if idx:
                 self.rr.log(f"scene/objects/{modality}",
-                            self.rr.Points3D(pts[idx], class_ids=np.full(len(idx), ids[0], np.uint16)),
+                            self.rr.Points3D(pts[np.concatenate(idx)], class_ids=np.concatenate(ids)),
                             recording=self.rec)
+            else:
+                self.rr.log(f"scene/objects/{modality}", self.rr.Clear(recursive=False), recording=self.rec)
+
+
+def object_percepts(entries) -> dict[int, list[str]]:
+    """Contract v2's ``objects`` list (``{"index": int, "percepts": [str]}`` maps, or objects with
+    those attributes) as object index -> percepts; ContractError on anything else."""
+    if not isinstance(entries, list):
+        raise ContractError("objects", "expected a list")
+    out = {}
+    for i, e in enumerate(entries):
+        index = e.get("index") if isinstance(e, dict) else getattr(e, "index", None)
+        percepts = e.get("percepts") if isinstance(e, dict) else getattr(e, "percepts", None)
+        if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+            raise ContractError(f"objects[{i}].index", "expected an int >= 0")
+        if not isinstance(percepts, list) or not all(isinstance(p, str) and ":" in p for p in percepts):
+            raise ContractError(f"objects[{i}].percepts", "expected a list of percept strings")
+        out[index] = list(percepts)
+    return out
+
+
+def cluster_objects(msg: PerceptClusters, raw: dict) -> tuple[dict | None, dict | None]:
+    """A PerceptClusters' per-object percepts (``objects``, ``relabeled_objects``), from the
+    decoded message where :mod:`common.messages` has the fields, else from the wire map."""
+    objects = getattr(msg, "objects", None)
+    objects = raw.get("objects") if objects is None else objects
+    relabeled = getattr(msg, "relabeled_objects", None)
+    relabeled = raw.get("relabeled_objects") if relabeled is None else relabeled
+    if relabeled is not None and not isinstance(relabeled, dict):
+        raise ContractError("relabeled_objects", "expected a map situation -> objects list")
+    return (object_percepts(objects) if objects is not None else None,
+            {str(k): object_percepts(v) for k, v in relabeled.items()} if relabeled else None)
 
 
 def subscribe(session: zenoh.Session, keys: Keys, view: StackView) -> list:
@@ -260,7 +318,12 @@ def subscribe(session: zenoh.Session, keys: Keys, view: StackView) -> list:
     def make(cls, fn):
         def callback(sample: zenoh.Sample) -> None:
             try:
-                fn(decode(cls, sample.payload.to_bytes()))
+                payload = sample.payload.to_bytes()
+                msg = decode(cls, payload)
+                if cls is PerceptClusters:
+                    fn(msg, *cluster_objects(msg, unpackb(payload, max_bytes=PerceptClusters.max_bytes)))
+                    return
+                fn(msg)
             except ContractError as exc:
                 log.warning("not shown: bad %s on %s: %s", cls.__name__, sample.key_expr, exc)
             except Exception:  # the view must never take the stack's messages down with it

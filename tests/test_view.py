@@ -4,6 +4,7 @@ Rerun's own reader (``rerun.chunk.RrdReader``)."""
 from __future__ import annotations
 
 import json
+import time
 import subprocess
 import sys
 from collections import defaultdict
@@ -117,3 +118,61 @@ def test_replay_bag_with_the_view_records_what_the_stack_learns_from_the_bag(tmp
              for batch in _columns(c, "TextLog:text").get("TextLog:text", []) for t in batch]
     scenario = Scenario(0)
     assert [t.split(": ", 1)[1] for t in texts] == [scenario[k].text for k in range(n)], texts
+
+
+def test_each_object_is_coloured_by_its_own_percepts_from_contract_v2_objects(shared_data, tmp_path):
+    """A PerceptClusters carrying contract v2's ``objects`` (read off the wire map where
+    ``common.messages`` lacks the field): on a three-object mOSD scene each object's points get its
+    own shape and colour percept, an object without a percept stays uncoloured, and
+    ``relabeled_objects`` draws an earlier situation's objects again at its place."""
+    from common.messages import PerceptClusters, PointCloud, Utterance, decode
+    from common.wire import ContractError, packb, unpackb
+    from deploy.view import StackView, cluster_objects
+    from services.perception.pcd import read_pcd
+
+    def clusters(d):  # as the view's subscriber takes it off the wire
+        payload = packb(d)
+        msg = decode(PerceptClusters, payload)
+        return msg, *cluster_objects(msg, unpackb(payload))
+
+    cloud = read_pcd(shared_data / "mosd-learn" / "learn0.pcd")
+    rrd = tmp_path / "objects.rrd"
+    rec = rerun.RecordingStream("objects-test")
+    rec.save(rrd)
+    view = StackView(rec)
+    view.on_utterance(Utterance(situation="s1", text="the red mug and the blue can"))
+    view.on_cloud(PointCloud(situation="s1", points=cloud.points, width=cloud.width, height=cloud.height,
+                             colors=cloud.colors, stamp=1.0, viewpoint=[float(x) for x in cloud.origin]))
+    objects = [{"index": 0, "percepts": ["shape:3", "color:1"]}, {"index": 1, "percepts": ["shape:5", "color:1"]},
+               {"index": 2, "percepts": []}]
+    view.on_clusters(*clusters({"situation": "s1", "revision": 1, "percepts": ["shape:3", "color:1", "shape:5"],
+                                "relabeled": {}, "objects": objects, "action": None}))
+    for bad in ("not a list", [{"index": -1, "percepts": []}], [{"index": 0, "percepts": ["red"]}]):
+        with pytest.raises(ContractError, match="objects"):
+            clusters({"situation": "s1", "revision": 1, "percepts": [], "relabeled": {}, "objects": bad})
+    view.on_utterance(Utterance(situation="s2", text="again"))
+    relabeled = [{"index": 0, "percepts": ["shape:7", "color:1"]}, {"index": 1, "percepts": ["shape:5", "color:2"]},
+                 {"index": 2, "percepts": []}]
+    view.on_clusters(*clusters({"situation": "s2", "revision": 2, "percepts": [], "action": None,
+                                "relabeled": {"s1": ["shape:7", "color:1", "shape:5", "color:2"]},
+                                "objects": [], "relabeled_objects": {"s1": relabeled}}))
+    rec.flush()
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, list] = defaultdict(list)  # entity -> [(situation, class ids)]
+    for c in RrdReader(rrd).stream():
+        if c.is_empty or c.is_static:
+            continue
+        cols = _columns(c, "situation", "Points3D:class_ids")
+        for k, ids in zip(cols.get("situation", []), cols.get("Points3D:class_ids", [])):
+            if ids is not None:
+                rows[c.entity_path].append((k, np.asarray(ids)))
+    (seg,) = [ids for k, ids in rows["/scene/cloud"] if k == 0]
+    sizes = [int((seg == 2 + k).sum()) for k in range(3)]
+    assert min(sizes) > 100, sizes  # three objects segmented
+    shape = [ids for k, ids in rows["/scene/objects/shape"] if k == 0]
+    color = [ids for k, ids in rows["/scene/objects/color"] if k == 0]
+    assert len(shape) == 2 and len(color) == 2, (len(shape), len(color))  # drawn, then drawn again relabeled
+    count = lambda ids: {int(i): int((ids == i).sum()) for i in np.unique(ids)}  # noqa: E731
+    assert count(shape[0]) == {3: sizes[0], 5: sizes[1]} and count(color[0]) == {1: sizes[0] + sizes[1]}
+    assert count(shape[1]) == {7: sizes[0], 5: sizes[1]} and count(color[1]) == {1: sizes[0], 2: sizes[1]}
