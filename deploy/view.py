@@ -8,7 +8,8 @@ which situations were first seen):
   perception core perception runs (:class:`services.perception.pipeline.PerceptionPipeline`,
   default settings): the stack publishes no points, and the view's cost stays in the view.
 * ``scene/objects/shape`` and ``scene/objects/color``: each object's points once the situation is
-  clustered, ``class_id`` the object's shape and colour percept; an annotation context names a
+  clustered, ``class_id`` the object's own shape and colour percept (contract v2's ``objects`` in
+  PerceptClusters; without it, a single-object scene's percepts); an annotation context names a
   percept by the word grounded in it, once there is one.
 * ``scene/boxes``: the objects perception published on ``features/object`` (centroid, size).
 * ``action/<channel>``: the joint channels, on the timeline ``action_time`` (seconds from the
