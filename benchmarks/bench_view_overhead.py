@@ -104,7 +104,7 @@ def main(argv=None) -> int:
                     return lambda endpoint: attached_view(endpoint, ns, tmp / f"{what}-{label}.rrd",
                                                           not args.no_segments, sizes[what])
 
-                got = bench_perception.bench_service(args.scenes, args.rounds, {label: REPO}, tmp,
+                got = bench_perception.bench_service(args.scenes, args.rounds, {label: REPO}, tmp, timeout=240,
                                                      attach=view(label, "perception"))
                 perception[cond] += got[label]["latency"]
                 latency, n_lost = bench_clustering_service.run(REPO, args.situations, args.rate,
