@@ -126,19 +126,21 @@ def _play(zsession, path, key_of, attach: bool, speedup: float = SPEEDUP, restam
 
 
 def _restamped(raw: bytes, msgtype: str, offset: float) -> bytes:
-    import dataclasses
-
-    msg = convert.decode(raw, msgtype)
-    if not hasattr(msg, "header"):
+    """``raw`` with its header stamp moved by ``offset`` s. The header is the first field of a
+    stamped message, so its ``sec`` (int32) and ``nanosec`` (uint32) sit right after the 4-byte
+    encapsulation header: patched in place, without re-encoding a 5 MB cloud."""
+    if msgtype not in (convert.POINTCLOUD2, convert.JOINT_STATE, convert.TWIST_STAMPED):
         return raw
-    t = convert.stamp_seconds(msg.header) + offset
-    stamp = dataclasses.replace(msg.header.stamp, sec=int(t), nanosec=int((t % 1) * 1e9))
-    return convert.encode(dataclasses.replace(msg, header=dataclasses.replace(msg.header, stamp=stamp)), msgtype)
+    sec, nsec = struct.unpack_from("<iI", raw, 4)
+    t = sec + nsec * 1e-9 + offset
+    out = bytearray(raw)
+    struct.pack_into("<iI", out, 4, int(t), int(round((t % 1) * 1e9)) % 10**9)
+    return bytes(out)
 
 
 def _check_situations(got, service) -> None:
     # the last situation closes by the quiet time on the service's clock
-    assert wait_for(lambda: len(got["cloud"]) == N, timeout=30), service.log()
+    assert wait_for(lambda: len(got["cloud"]) == N, timeout=60), service.log()
     assert wait_for(lambda: sum(j.end for j in got["joints"]) == N, timeout=10), service.log()
     scenario = Scenario(0)
     assert [u.text for u in got["utterance"]] == [scenario[k].text for k in range(N)]

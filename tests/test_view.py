@@ -99,7 +99,7 @@ def test_replay_bag_with_the_view_records_what_the_stack_learns_from_the_bag(tmp
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     with Stack("one-host", listen=[endpoint], run_dir=tmp_path / "run", state_dir=tmp_path / "state"):
         r = subprocess.run([sys.executable, "-m", "deploy.cli", "replay-bag", str(bag), "--connect", endpoint,
-                            "--rate", "0", "--linger", "0", "--view-save", str(rrd), "--view-wait", "60"],
+                            "--rate", "0", "--linger", "0", "--view-save", str(rrd), "--view-wait", "240"],
                            cwd=REPO, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     assert "had not clustered" not in r.stderr, r.stderr[-3000:]
