@@ -23,7 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "say": ("deploy.client", "publish an utterance for a situation"),
     "feedback": ("deploy.client", "tutor feedback: a word does or does not refer to an object or percept"),
     "simulate": ("services.simulator.cli", "the simulated robot, publishing on robot/*"),
-    "replay-bag": ("services.ros2.replay", "play a rosbag2 (MCAP, sqlite3) or ROS 1 bag into the stack, situations cut from its streams"),
+    "replay-bag": ("deploy.replay_bag", "play a rosbag2 (MCAP, sqlite3) or ROS 1 bag into the stack, situations cut from its streams"),
     "replay": ("services.perception.cli", "publish recorded PCD clouds on robot/cloud"),
     "vfh": ("services.perception.cli", "the VFH of one object cloud"),
     "evaluate-segmentation": ("services.perception.evaluation", "segment labelled PCD scenes; precision, recall, F1"),
