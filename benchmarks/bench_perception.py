@@ -280,15 +280,19 @@ class StepTimers:
 
 def profile_ours(payloads: dict, repeats: int, codec) -> dict:
     """Per-step medians (ms per frame, tracked frames) and the cProfile top functions."""
-    from services.perception import segmentation as seg_module
+    from services.perception import blob_merges, creases, segmentation
+
+    # The organized segmentation's modules: each step is timed wherever its callers look it up.
+    seg_modules = (segmentation, creases, blob_merges)
 
     timers = StepTimers()
     decode_cloud, features_message, _ = codec
     # Exclusive steps of a frame: with decode, encode and the two "rest" entries they add up to it.
     top = ("plane (tracker.update)", "segmentation", "size filter", "walls", "VFH", "colour", "table size")
-    sub = []  # inclusive sub-steps of the segmentation (functions of segmentation.py)
-    own_functions = [name for name, fn in inspect.getmembers(seg_module, inspect.isfunction)
-                     if fn.__module__ == seg_module.__name__]
+    sub = []  # inclusive sub-steps of the segmentation (functions of its modules)
+    names = {m.__name__ for m in seg_modules}
+    own_functions = sorted({name for module in seg_modules
+                            for name, fn in inspect.getmembers(module, inspect.isfunction) if fn.__module__ in names})
     stats_profile = cProfile.Profile()
     for payload in payloads.values():
         pipeline = PerceptionPipeline()
@@ -309,7 +313,8 @@ def profile_ours(payloads: dict, repeats: int, codec) -> dict:
         for name in own_functions:
             if name not in ("segment_grid", "grid_members", "segment_unorganized", "size_filter", "sized_blobs",
                             "within_limits"):
-                if timers.wrap(seg_module, name, f"segmentation: {name}"):
+                wrapped = [timers.wrap(module, name, f"segmentation: {name}") for module in seg_modules]
+                if any(wrapped) and f"segmentation: {name}" not in sub:
                     sub.append(f"segmentation: {name}")
         for _ in range(repeats):
             t0, c0 = time.perf_counter(), time.thread_time()
@@ -627,7 +632,7 @@ def report(args, use_tools: bool, missing: list[str], config, codec) -> int:
         for k in order:
             if k in wall_steps:
                 print(f"  {k:60s} {wall_steps[k]:8.2f} {cpu_steps.get(k, np.nan):8.2f}")
-        print("  segmentation sub-steps (functions of segmentation.py; inclusive, nested calls in both):")
+        print("  segmentation sub-steps (functions of its modules; inclusive, nested calls in both):")
         for k in sorted(prof["sub_steps"], key=lambda k: -cpu_steps.get(k, 0.0)):
             if cpu_steps.get(k, 0.0) >= 0.05:
                 print(f"    {k[len('segmentation: '):]:58s} {wall_steps[k]:8.2f} {cpu_steps[k]:8.2f}")

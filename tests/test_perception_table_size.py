@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.perception.segmentation import SegmentationConfig, part_of
+from services.perception.blob_merges import part_of
+from services.perception.segmentation import SegmentationConfig
 from services.perception.table_size import min_area_rectangle, plane_basis, table_size
 
 

@@ -18,10 +18,12 @@ import numpy as np
 from services.perception.color import N_BINS as COLOR_BINS
 from services.perception.color import color_histogram
 from services.perception.plane import PlaneConfig, PlaneTracker, find_walls, signed_distance
-from services.perception.segmentation import (SegmentationConfig, grid_members, planar, segment_grid,
-                                              segment_unorganized, size_filter, sized_blobs, within_limits)
+from services.perception.creases import planar
+from services.perception.segmentation import SegmentationConfig, grid_members, segment_grid
+from services.perception.size_limits import size_filter, sized_blobs, within_limits
 from services.perception.table_size import table_size
 from services.perception.vfh import VFH_SIZE, compute_vfh
+from services.perception.voxel_segmentation import segment_unorganized
 
 
 @dataclass

@@ -1,0 +1,195 @@
+"""Blobs of one object joined: parts seen on both sides of an occluder, touching pieces of one colour.
+
+The crease test of the segmentation (:mod:`services.perception.creases`) cuts objects apart at
+concave folds, and with them a container's inside from its outside, a toy car's cabin from its
+body; an occluder in front of an object cuts it in two as well. :func:`merge_occluded_parts` joins
+two blobs when the image line between them crosses only closer points and their depths at its ends
+agree; :func:`merge_same_colour_neighbours` joins touching blobs of the same colour whose tops are
+level, whose colours are nearly identical, or of which the smaller has the colour of the larger's
+main part (:func:`part_of`). Each pair is decided on the two original blobs alone
+(:func:`joined_blobs`).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from services.perception.color import MERGE_BINS, MERGE_HUES, color_bins, histogram_intersection, label_histograms
+from services.perception.creases import row_dot
+
+if TYPE_CHECKING:
+    from services.perception.segmentation import SegmentationConfig
+
+
+def part_of(hist_a: np.ndarray, hist_b: np.ndarray, size_a: int, size_b: int,
+            config: SegmentationConfig) -> bool:
+    """Whether the smaller of two touching blobs has the colour of the larger one's main part.
+
+    An object with a part of another colour (a toy car's black tyres, a label) has a histogram
+    that no single-coloured piece of it matches by ``colour_identical``; the piece (the car's
+    cabin cut from its body by the crease test) still has the colour most of the object has. The
+    larger blob's histogram is renormalized over the bins the smaller one occupies; the smaller
+    joins when that renormalized histogram matches its own by ``colour_identical`` and those bins
+    hold at least ``colour_similarity`` of the larger blob.
+    """
+    small, large = (hist_a, hist_b) if size_a <= size_b else (hist_b, hist_a)
+    support = small > 0.02
+    cover = float(large[support].sum())
+    if cover < config.colour_similarity:
+        return False
+    return float(np.minimum(small[support], large[support] / cover).sum()) >= config.colour_identical
+
+
+def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, labels: np.ndarray,
+                                 config: SegmentationConfig, heights: np.ndarray | None = None) -> np.ndarray:
+    """Join touching blobs of the same colour (the inside and outside of a bowl or a mug).
+
+    The crease test cuts a container's interior from its outer wall (the interior is concave).
+    Two blobs are joined when at least ``colour_contact`` grid pixels of one lie within
+    ``contact_pixels`` image pixels and ``assign_distance`` metres of the other, and their colour
+    histograms (hard bins, :func:`services.perception.color.color_bins`) intersect by at least
+    ``colour_similarity``, and (when ``heights`` above the table are given) their highest points
+    are within ``top_tolerance`` of each other: a bowl's inside reaches up to its rim, a box
+    standing on another box rises above it. Blobs whose histograms intersect by at least
+    ``colour_identical`` are joined whatever their heights (one object of one colour). Objects of
+    different colours that touch stay apart.
+
+    Returns
+    -------
+    labels : ndarray of int, shape (H, W)
+        Renumbered labels (-1 for none).
+    """
+    n = int(labels.max()) + 1
+    if n < 2 or colors is None or config.colour_similarity > 1.0:
+        return labels
+    h, w = labels.shape
+    pair_keys = []
+    compact = labels.astype(np.int32)  # half the memory to compare, twelve times
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        for k in range(1, config.contact_pixels + 1):
+            r, c = dr * k, dc * k
+            c0, c1 = max(0, -c), w - max(0, c)  # columns of the first pixel of each pair
+            a = labels[:h - r, c0:c1]
+            b = labels[r:, c0 + c:c1 + c]
+            rows, cols = np.nonzero(compact[:h - r, c0:c1] != compact[r:, c0 + c:c1 + c])
+            both = (a[rows, cols] >= 0) & (b[rows, cols] >= 0)
+            rows, cols = rows[both], cols[both]
+            if not len(rows):
+                continue
+            with np.errstate(invalid="ignore"):
+                gap = grid[rows, cols + c0] - grid[rows + r, cols + c0 + c]
+                near = row_dot(gap, gap) < config.assign_distance ** 2
+            la, lb = a[rows[near], cols[near]], b[rows[near], cols[near]]
+            pair_keys.append(np.minimum(la, lb) * n + np.maximum(la, lb))
+    if not pair_keys:
+        return labels
+    keys, counts = np.unique(np.concatenate(pair_keys), return_counts=True)
+    contacts = {(int(key // n), int(key % n)): int(cnt) for key, cnt in zip(keys, counts)}
+    if not contacts:
+        return labels
+    flat = labels.ravel()
+    labelled = flat >= 0
+    sizes = np.bincount(flat[labelled], minlength=n)
+    # Colours only of the blobs in a contact the loop below looks at (the others' stay zero).
+    involved = np.zeros(n, dtype=bool)
+    for (x, y), count in contacts.items():
+        if count >= config.part_contact:
+            involved[x] = involved[y] = True
+    pick = np.flatnonzero(labelled)
+    pick = pick[involved[flat[pick]]]
+    hists = label_histograms(color_bins(colors[pick], MERGE_HUES), flat[pick], n, MERGE_BINS)
+    tops = np.zeros(n)
+    if heights is not None:
+        tops = np.full(n, -np.inf)
+        np.maximum.at(tops, flat[labelled], np.nan_to_num(heights.ravel()[labelled], nan=-np.inf))
+    joined = []
+    for (x, y), count in contacts.items():
+        if count < config.part_contact:
+            continue
+        similarity = histogram_intersection(hists[x], hists[y])
+        level = abs(tops[x] - tops[y]) <= config.top_tolerance and count >= config.colour_contact
+        if similarity >= config.colour_identical or (level and similarity >= config.colour_similarity) \
+                or part_of(hists[x], hists[y], sizes[x], sizes[y], config):
+            joined.append((x, y))
+    return np.append(joined_blobs(n, joined), -1)[labels]
+
+
+def joined_blobs(n: int, pairs: list[tuple[int, int]]) -> np.ndarray:
+    """The blob each of ``n`` blobs becomes when every pair in ``pairs`` is joined.
+
+    Each pair is decided on the two original blobs alone, never on what was joined before, so the
+    result is the connected components of the graph of pairs.
+
+    Returns
+    -------
+    labels : ndarray of int, shape (n,)
+        0 .. k-1, numbered in the order of each joined blob's lowest original label.
+    """
+    a, b = np.array(pairs, dtype=np.int64).reshape(-1, 2).T
+    graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
+    return connected_components(graph, directed=False)[1]
+
+
+def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: SegmentationConfig) -> np.ndarray:
+    """Join blobs that are one object seen on both sides of an occluder in front of it.
+
+    Two blobs are joined when the image line between their nearest pixels is at most
+    ``merge_gap_pixels`` long, their depths at its ends agree within ``merge_depth``, and at least
+    ``occluder_fraction`` of the valid points on the line are ``occluder_margin`` closer to the
+    sensor than the line itself.
+
+    Returns
+    -------
+    labels : ndarray of int, shape (H, W)
+        Renumbered labels (-1 for none).
+    """
+    n = int(labels.max()) + 1
+    if n < 2:
+        return labels
+    # Each blob's pixels (row, column) in row-major order, as np.argwhere(labels == k) gives them.
+    where = np.flatnonzero(labels >= 0)
+    order = where[np.argsort(labels.ravel()[where], kind="stable")]
+    starts = np.r_[0, np.cumsum(np.bincount(labels.ravel()[where], minlength=n))]
+    rc = np.stack(np.divmod(order, labels.shape[1]), axis=1)
+    pixels = [rc[starts[k]:starts[k + 1]] for k in range(n)]
+    # Only the outline matters for nearest pixels; a subsample keeps the cost low.
+    outline = [p[:: max(1, len(p) // 400)].astype(np.float64) for p in pixels]
+    trees: dict[int, cKDTree] = {}  # built when a blob is first queried
+    # Bounding boxes: a pair whose boxes are further apart than the gap has no pair of pixels
+    # close enough, and needs no query.
+    lo = np.array([p.min(axis=0) if len(p) else (np.inf, np.inf) for p in pixels])
+    hi = np.array([p.max(axis=0) if len(p) else (-np.inf, -np.inf) for p in pixels])
+    with np.errstate(invalid="ignore"):
+        apart = np.maximum(0, np.maximum(lo[None, :] - hi[:, None], lo[:, None] - hi[None, :]))
+    near = np.hypot(apart[..., 0], apart[..., 1]) <= config.merge_gap_pixels + 1
+    joined = []
+    for a in range(n):
+        pa = outline[a]
+        for b in np.flatnonzero(near[a, a + 1:]) + a + 1:
+            if b not in trees:
+                trees[b] = cKDTree(outline[b])
+            dist, j = trees[b].query(pa, distance_upper_bound=config.merge_gap_pixels)
+            m = int(np.argmin(dist))
+            if not np.isfinite(dist[m]) or dist[m] < 2:
+                continue  # too far apart, or touching (then the crease test split them on purpose)
+            p0, p1 = pa[m].astype(int), outline[b][j[m]].astype(int)
+            z0, z1 = ranges[p0[0], p0[1]], ranges[p1[0], p1[1]]
+            if not abs(z0 - z1) <= config.merge_depth:
+                continue
+            t = np.linspace(0.0, 1.0, int(dist[m]) + 2)[1:-1]
+            rr = np.round(p0[0] + (p1[0] - p0[0]) * t).astype(int)
+            cc = np.round(p0[1] + (p1[1] - p0[1]) * t).astype(int)
+            between = labels[rr, cc]
+            zb = ranges[rr, cc]
+            gap = (between != a) & (between != b) & np.isfinite(zb)
+            if gap.sum() < 2:
+                continue
+            occluded = gap & (zb < z0 + (z1 - z0) * t - config.occluder_margin)
+            if occluded.sum() >= config.occluder_fraction * gap.sum():
+                joined.append((a, b))
+    return np.append(joined_blobs(n, joined), -1)[labels]
