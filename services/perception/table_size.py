@@ -180,17 +180,54 @@ def _voxel_centroids(p: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarra
     return centroid / count, voxel_of
 
 
-def _thin_voxels(centroid: np.ndarray, radius: float, linearity: float) -> np.ndarray:
-    """Which voxel centroids (3, m) have a line for a ``radius`` neighbourhood, shape (m,)."""
-    l2, l1 = _neighbourhood_eigenvalues(centroid, radius)
+def _thin_voxels(centroid: np.ndarray, radius: float, linearity: float,
+                 pairs: np.ndarray | None = None) -> np.ndarray:
+    """Which voxel centroids (3, m) have a line for a ``radius`` neighbourhood, shape (m,).
+
+    ``pairs`` (p, 2): the index pairs of centroids at most ``radius`` apart, when already known.
+    """
+    l2, l1 = _neighbourhood_eigenvalues(centroid, radius, pairs)
     return (l1 - l2) > linearity * np.maximum(l1, 1e-18)
 
 
 def _components(xyz: np.ndarray, link: float) -> np.ndarray:
     """Connected-component label (m,) of points ``xyz`` (m, 3) joined when closer than ``link``."""
-    pairs = cKDTree(xyz).query_pairs(link, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(xyz), len(xyz)))
+    return _pair_components(cKDTree(xyz).query_pairs(link, output_type="ndarray"), len(xyz))
+
+
+def _pair_components(pairs: np.ndarray, m: int) -> np.ndarray:
+    """Connected-component label (m,) of ``m`` nodes joined by the index ``pairs`` (p, 2)."""
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
     return connected_components(graph, directed=False)[1]
+
+
+def _subset_components(pairs: np.ndarray, subset: np.ndarray, m: int) -> np.ndarray:
+    """:func:`_components` of the nodes ``subset`` (k,) of ``m``, from the ``pairs`` (p, 2) among all ``m``.
+
+    The pairs with both ends in the subset, renumbered to it, are those a k-d tree of the subset
+    alone finds: one neighbour search serves every subset.
+    """
+    local = np.full(m, -1, dtype=np.int64)
+    local[subset] = np.arange(len(subset))
+    ends = local[pairs]
+    return _pair_components(ends[(ends >= 0).all(axis=1)], len(subset))
+
+
+def _sorted_group_quantiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray,
+                            q: np.ndarray) -> np.ndarray:
+    """``np.quantile`` (linear) of groups of ``values`` sorted within each group, shape (groups, len(q)).
+
+    ``starts`` and ``counts`` (groups,) locate each group (at least two values) in ``values``. The
+    arithmetic is numpy's own (virtual index ``(n - 1) q``, its two-sided interpolation), so the
+    quantiles are bit for bit those of ``np.quantile``, without its per-call overhead.
+    """
+    virtual = (counts - 1)[:, None] * q[None, :]
+    previous = np.floor(virtual)
+    gamma = virtual - previous
+    at = starts[:, None] + previous.astype(np.intp)
+    below, above = values[at], values[at + 1]
+    diff = above - below
+    return np.where(gamma >= 0.5, above - diff * (1 - gamma), below + diff * gamma)
 
 
 def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, body_piece: float = BODY_PIECE,
@@ -221,12 +258,19 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     if len(p) < 3:
         return np.ones(len(p), dtype=bool)
     centroid, voxel_of = _voxel_centroids(p, THIN_VOXEL)
-    thin = _thin_voxels(centroid, THIN_RADIUS, THIN_LINEARITY)
+    xyz = centroid.T
+    # One neighbour search for the thin-part covariances and for both kinds of pieces: the pairs
+    # closer than ``link`` are among those within the covariance radius.
+    near = cKDTree(xyz).query_pairs(max(THIN_RADIUS, link), output_type="ndarray")
+    gap = xyz[near[:, 0]] - xyz[near[:, 1]]
+    dist2 = (gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1]) + gap[:, 2] * gap[:, 2]
+    thin = _thin_voxels(centroid, THIN_RADIUS, THIN_LINEARITY,
+                        near if link <= THIN_RADIUS else near[dist2 <= THIN_RADIUS * THIN_RADIUS])
     if not thin.any() or np.mean(thin[voxel_of]) > MOSTLY_THIN:
         return np.ones(len(p), dtype=bool)
-    xyz = centroid.T
+    linked = near[dist2 <= link * link]
     surface = np.flatnonzero(~thin)
-    piece = _components(xyz[surface], link)
+    piece = _subset_components(linked, surface, len(xyz))
     piece_size = np.bincount(piece)
     counts = np.zeros(len(xyz), dtype=bool)
     counts[surface[(piece_size >= body_piece * piece_size.max())[piece]]] = True
@@ -235,21 +279,28 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     body_index = np.flatnonzero(counts)
     body_xy, body = xy[body_index], None
     rest = np.flatnonzero(~counts)
-    appendage = _components(xyz[rest], link)
+    appendage = _subset_components(linked, rest, len(xyz))
     order = np.argsort(appendage, kind="stable")
     bounds = np.flatnonzero(np.diff(appendage[order])) + 1
-    for members in np.split(rest[order], bounds):
-        if len(members) < MIN_APPENDAGE:
-            continue
-        # Cheapest test first: a handle rises and falls, an edge of a box does not.
-        low, high = np.quantile(height[members], [0.05, 0.95])
-        if high - low > level:
-            continue
+    groups = np.split(rest[order], bounds)
+    starts, sizes = np.r_[0, bounds], np.diff(np.r_[0, bounds, len(rest)])
+    # Cheapest test first, for every appendage at once: a handle rises and falls, an edge of a
+    # box does not.
+    big = sizes >= MIN_APPENDAGE
+    by_height = np.lexsort((height[rest[order]], appendage[order]))
+    span = np.zeros(len(groups))
+    if big.any():
+        low, high = _sorted_group_quantiles(height[rest[order]][by_height], starts[big], sizes[big],
+                                            np.array([0.05, 0.95])).T
+        span[big] = high - low
+    body_q = np.array([0.02, 0.98])
+    for members in (groups[g] for g in np.flatnonzero(big & (span <= level))):
         centre = xy[members].mean(axis=0)
         along = np.linalg.svd(xy[members] - centre, full_matrices=False)[2][0]
         # How far the body reaches past the appendage's line on its lesser side (robust to a
         # stray point): about 0 for an edge of the outline, the body's half-width for a handle.
-        low, high = np.quantile((body_xy - centre) @ np.array([-along[1], along[0]]), [0.02, 0.98])
+        across = np.sort((body_xy - centre) @ np.array([-along[1], along[0]]))
+        low, high = _sorted_group_quantiles(across, np.zeros(1, np.intp), np.array([len(across)]), body_q)[0]
         if min(high, -low) > on_outline:
             continue
         body = cKDTree(xyz[body_index]) if body is None else body
@@ -258,17 +309,20 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     return counts[voxel_of]
 
 
-def _neighbourhood_eigenvalues(xyz: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+def _neighbourhood_eigenvalues(xyz: np.ndarray, radius: float,
+                               pairs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The two largest eigenvalues (l2, l1) of the covariance of each point's ``radius`` ball.
 
     ``xyz`` (3, m) are the points' coordinates (metres); a ball holds the points closer than
     ``radius``, the point itself included; the covariance is the ball's raw second moments minus
     the product of its means, as Open3D's ``estimate_covariances``. The pairs come from scipy's
     k-d tree and the moments from sums over them (one thread, no OpenMP pool to wait for on a busy
-    machine); the eigenvalues of the symmetric 3x3 matrices in closed form (Smith 1961).
+    machine); the eigenvalues of the symmetric 3x3 matrices in closed form (Smith 1961). ``pairs``
+    (p, 2): those pairs of points, when already known.
     """
     m = xyz.shape[1]
-    pairs = cKDTree(xyz.T).query_pairs(radius, output_type="ndarray")
+    if pairs is None:
+        pairs = cKDTree(xyz.T).query_pairs(radius, output_type="ndarray")
     own = np.arange(m)
     i = np.concatenate([pairs[:, 0], pairs[:, 1], own])
     j = np.concatenate([pairs[:, 1], pairs[:, 0], own])
