@@ -262,8 +262,8 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     # One neighbour search for the thin-part covariances and for both kinds of pieces: the pairs
     # closer than ``link`` are among those within the covariance radius.
     near = cKDTree(xyz).query_pairs(max(THIN_RADIUS, link), output_type="ndarray")
-    gap = xyz[near[:, 0]] - xyz[near[:, 1]]
-    dist2 = (gap[:, 0] * gap[:, 0] + gap[:, 1] * gap[:, 1]) + gap[:, 2] * gap[:, 2]
+    gx, gy, gz = (coordinate[near[:, 0]] - coordinate[near[:, 1]] for coordinate in centroid)
+    dist2 = (gx * gx + gy * gy) + gz * gz
     thin = _thin_voxels(centroid, THIN_RADIUS, THIN_LINEARITY,
                         near if link <= THIN_RADIUS else near[dist2 <= THIN_RADIUS * THIN_RADIUS])
     if not thin.any() or np.mean(thin[voxel_of]) > MOSTLY_THIN:
