@@ -106,7 +106,12 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
     tops = np.zeros(n)
     if heights is not None:
         tops = np.full(n, -np.inf)
-        np.maximum.at(tops, flat[labelled], np.nan_to_num(heights.ravel()[labelled], nan=-np.inf))
+        # Each blob's highest point: the heights sorted by blob, then one maximum per segment
+        # (numpy's ufunc.at is several times slower).
+        by_blob = np.argsort(flat[labelled], kind="stable")
+        level = np.nan_to_num(heights.ravel()[labelled], nan=-np.inf)[by_blob]
+        starts = np.r_[0, np.cumsum(sizes)[:-1]]
+        tops[sizes > 0] = np.maximum.reduceat(level, starts[sizes > 0])
     joined = []
     for (x, y), count in contacts.items():
         if count < config.part_contact:
@@ -162,8 +167,11 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     trees: dict[int, cKDTree] = {}  # built when a blob is first queried
     # Bounding boxes: a pair whose boxes are further apart than the gap has no pair of pixels
     # close enough, and needs no query.
-    lo = np.array([p.min(axis=0) if len(p) else (np.inf, np.inf) for p in pixels])
-    hi = np.array([p.max(axis=0) if len(p) else (-np.inf, -np.inf) for p in pixels])
+    lo, hi = np.full((n, 2), np.inf), np.full((n, 2), -np.inf)
+    full = starts[1:] > starts[:-1]
+    if full.any():  # one pass over the sorted pixels; the segments of empty blobs left out
+        lo[full] = np.minimum.reduceat(rc, starts[:-1][full], axis=0)
+        hi[full] = np.maximum.reduceat(rc, starts[:-1][full], axis=0)
     with np.errstate(invalid="ignore"):
         apart = np.maximum(0, np.maximum(lo[None, :] - hi[:, None], lo[:, None] - hi[None, :]))
     near = np.hypot(apart[..., 0], apart[..., 1]) <= config.merge_gap_pixels + 1
