@@ -68,11 +68,13 @@ MIN_CHROMA = 0.05
 
 def rgb_to_hsv(rgb: np.ndarray):
     """Hue (degrees, 0-360), saturation and value (0-1) of uint8 RGB colours of shape (N, 3)."""
-    c = np.asarray(rgb, dtype=np.float32) / 255.0
-    v = c.max(axis=1)
-    spread = v - c.min(axis=1)
+    # Per channel (contiguous columns): numpy's reductions over an axis of length 3 are several
+    # times slower than two elementwise maxima, which give the same values.
+    rgb = np.asarray(rgb)
+    r, g, b = (rgb[:, k].astype(np.float32) / 255.0 for k in range(3))
+    v = np.maximum(np.maximum(r, g), b)
+    spread = v - np.minimum(np.minimum(r, g), b)
     s = np.where(v > 0, spread / np.maximum(v, 1e-12), 0.0)
-    r, g, b = c[:, 0], c[:, 1], c[:, 2]
     safe = np.maximum(spread, 1e-12)
     h = np.where(v == r, ((g - b) / safe) % 6.0,
                  np.where(v == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0)) * 60.0
