@@ -39,7 +39,7 @@ side, on the outline of the body it continues.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
@@ -197,7 +197,18 @@ def _components(xyz: np.ndarray, link: float) -> np.ndarray:
 
 def _pair_components(pairs: np.ndarray, m: int) -> np.ndarray:
     """Connected-component label (m,) of ``m`` nodes joined by the index ``pairs`` (p, 2)."""
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
+    return _edge_components(pairs[:, 0], pairs[:, 1], m)
+
+
+def _edge_components(a: np.ndarray, b: np.ndarray, m: int) -> np.ndarray:
+    """Connected-component label (m,) of ``m`` nodes joined by the edges ``a[k]``-``b[k]`` (each (p,)).
+
+    The graph goes to scipy as CSR rows made here (a stable sort by ``a``), which skips the
+    checks and the conversion of a COO matrix; the labels do not depend on the edges' order.
+    """
+    order = np.argsort(a, kind="stable")
+    indptr = np.r_[0, np.cumsum(np.bincount(a, minlength=m))]
+    graph = csr_matrix((np.ones(len(a)), b[order], indptr), shape=(m, m))
     return connected_components(graph, directed=False)[1]
 
 
@@ -209,8 +220,9 @@ def _subset_components(pairs: np.ndarray, subset: np.ndarray, m: int) -> np.ndar
     """
     local = np.full(m, -1, dtype=np.int64)
     local[subset] = np.arange(len(subset))
-    ends = local[pairs]
-    return _pair_components(ends[(ends >= 0).all(axis=1)], len(subset))
+    a, b = local[pairs[:, 0]], local[pairs[:, 1]]
+    inside = (a >= 0) & (b >= 0)
+    return _edge_components(a[inside], b[inside], len(subset))
 
 
 def _sorted_group_quantiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray,
