@@ -90,9 +90,14 @@ def plane_basis(normal: np.ndarray) -> np.ndarray:
     """Two unit vectors spanning the plane of unit ``normal`` (3,), shape (2, 3)."""
     n = np.asarray(normal, dtype=np.float64)
     seed = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    a = np.cross(n, seed)
+    a = _cross(n, seed)
     a /= np.linalg.norm(a)
-    return np.stack([a, np.cross(n, a)])
+    return np.stack([a, _cross(n, a)])
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors, the same products and differences without its overhead."""
+    return np.array([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
 
 
 def min_area_rectangle(xy: np.ndarray) -> np.ndarray:
