@@ -28,7 +28,6 @@ live in modules named after them: :mod:`services.perception.creases` (normals, s
 and :mod:`services.perception.voxel_segmentation` for unorganized clouds.
 """
 
-
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -195,16 +195,6 @@ def _thin_voxels(centroid: np.ndarray, radius: float, linearity: float,
     return (l1 - l2) > linearity * np.maximum(l1, 1e-18)
 
 
-def _components(xyz: np.ndarray, link: float) -> np.ndarray:
-    """Connected-component label (m,) of points ``xyz`` (m, 3) joined when closer than ``link``."""
-    return _pair_components(cKDTree(xyz).query_pairs(link, output_type="ndarray"), len(xyz))
-
-
-def _pair_components(pairs: np.ndarray, m: int) -> np.ndarray:
-    """Connected-component label (m,) of ``m`` nodes joined by the index ``pairs`` (p, 2)."""
-    return _edge_components(pairs[:, 0], pairs[:, 1], m)
-
-
 def _edge_components(a: np.ndarray, b: np.ndarray, m: int) -> np.ndarray:
     """Connected-component label (m,) of ``m`` nodes joined by the edges ``a[k]``-``b[k]`` (each (p,)).
 
@@ -218,10 +208,11 @@ def _edge_components(a: np.ndarray, b: np.ndarray, m: int) -> np.ndarray:
 
 
 def _subset_components(pairs: np.ndarray, subset: np.ndarray, m: int) -> np.ndarray:
-    """:func:`_components` of the nodes ``subset`` (k,) of ``m``, from the ``pairs`` (p, 2) among all ``m``.
+    """Connected-component label (k,) of the nodes ``subset`` (k,) of ``m``, joined by the ``pairs``
+    (p, 2) among all ``m`` that have both ends in the subset.
 
-    The pairs with both ends in the subset, renumbered to it, are those a k-d tree of the subset
-    alone finds: one neighbour search serves every subset.
+    Those pairs, renumbered to the subset, are the ones a k-d tree of the subset alone finds: one
+    neighbour search serves every subset.
     """
     local = np.full(m, -1, dtype=np.int64)
     local[subset] = np.arange(len(subset))
