@@ -39,7 +39,7 @@ side, on the outline of the body it continues.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
@@ -90,9 +90,14 @@ def plane_basis(normal: np.ndarray) -> np.ndarray:
     """Two unit vectors spanning the plane of unit ``normal`` (3,), shape (2, 3)."""
     n = np.asarray(normal, dtype=np.float64)
     seed = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    a = np.cross(n, seed)
+    a = _cross(n, seed)
     a /= np.linalg.norm(a)
-    return np.stack([a, np.cross(n, a)])
+    return np.stack([a, _cross(n, a)])
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors, the same products and differences without its overhead."""
+    return np.array([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
 
 
 def min_area_rectangle(xy: np.ndarray) -> np.ndarray:
@@ -180,17 +185,57 @@ def _voxel_centroids(p: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarra
     return centroid / count, voxel_of
 
 
-def _thin_voxels(centroid: np.ndarray, radius: float, linearity: float) -> np.ndarray:
-    """Which voxel centroids (3, m) have a line for a ``radius`` neighbourhood, shape (m,)."""
-    l2, l1 = _neighbourhood_eigenvalues(centroid, radius)
+def _thin_voxels(centroid: np.ndarray, radius: float, linearity: float,
+                 pairs: np.ndarray | None = None) -> np.ndarray:
+    """Which voxel centroids (3, m) have a line for a ``radius`` neighbourhood, shape (m,).
+
+    ``pairs`` (p, 2): the index pairs of centroids at most ``radius`` apart, when already known.
+    """
+    l2, l1 = _neighbourhood_eigenvalues(centroid, radius, pairs)
     return (l1 - l2) > linearity * np.maximum(l1, 1e-18)
 
 
-def _components(xyz: np.ndarray, link: float) -> np.ndarray:
-    """Connected-component label (m,) of points ``xyz`` (m, 3) joined when closer than ``link``."""
-    pairs = cKDTree(xyz).query_pairs(link, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(xyz), len(xyz)))
+def _edge_components(a: np.ndarray, b: np.ndarray, m: int) -> np.ndarray:
+    """Connected-component label (m,) of ``m`` nodes joined by the edges ``a[k]``-``b[k]`` (each (p,)).
+
+    The graph goes to scipy as CSR rows made here (a stable sort by ``a``), which skips the
+    checks and the conversion of a COO matrix; the labels do not depend on the edges' order.
+    """
+    order = np.argsort(a, kind="stable")
+    indptr = np.r_[0, np.cumsum(np.bincount(a, minlength=m))]
+    graph = csr_matrix((np.ones(len(a)), b[order], indptr), shape=(m, m))
     return connected_components(graph, directed=False)[1]
+
+
+def _subset_components(pairs: np.ndarray, subset: np.ndarray, m: int) -> np.ndarray:
+    """Connected-component label (k,) of the nodes ``subset`` (k,) of ``m``, joined by the ``pairs``
+    (p, 2) among all ``m`` that have both ends in the subset.
+
+    Those pairs, renumbered to the subset, are the ones a k-d tree of the subset alone finds: one
+    neighbour search serves every subset.
+    """
+    local = np.full(m, -1, dtype=np.int64)
+    local[subset] = np.arange(len(subset))
+    a, b = local[pairs[:, 0]], local[pairs[:, 1]]
+    inside = (a >= 0) & (b >= 0)
+    return _edge_components(a[inside], b[inside], len(subset))
+
+
+def _sorted_group_quantiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray,
+                            q: np.ndarray) -> np.ndarray:
+    """``np.quantile`` (linear) of groups of ``values`` sorted within each group, shape (groups, len(q)).
+
+    ``starts`` and ``counts`` (groups,) locate each group (at least two values) in ``values``. The
+    arithmetic is numpy's own (virtual index ``(n - 1) q``, its two-sided interpolation), so the
+    quantiles are bit for bit those of ``np.quantile``, without its per-call overhead.
+    """
+    virtual = (counts - 1)[:, None] * q[None, :]
+    previous = np.floor(virtual)
+    gamma = virtual - previous
+    at = starts[:, None] + previous.astype(np.intp)
+    below, above = values[at], values[at + 1]
+    diff = above - below
+    return np.where(gamma >= 0.5, above - diff * (1 - gamma), below + diff * gamma)
 
 
 def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, body_piece: float = BODY_PIECE,
@@ -221,12 +266,19 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     if len(p) < 3:
         return np.ones(len(p), dtype=bool)
     centroid, voxel_of = _voxel_centroids(p, THIN_VOXEL)
-    thin = _thin_voxels(centroid, THIN_RADIUS, THIN_LINEARITY)
+    xyz = centroid.T
+    # One neighbour search for the thin-part covariances and for both kinds of pieces: the pairs
+    # closer than ``link`` are among those within the covariance radius.
+    near = cKDTree(xyz).query_pairs(max(THIN_RADIUS, link), output_type="ndarray")
+    gx, gy, gz = (coordinate[near[:, 0]] - coordinate[near[:, 1]] for coordinate in centroid)
+    dist2 = (gx * gx + gy * gy) + gz * gz
+    thin = _thin_voxels(centroid, THIN_RADIUS, THIN_LINEARITY,
+                        near if link <= THIN_RADIUS else near[dist2 <= THIN_RADIUS * THIN_RADIUS])
     if not thin.any() or np.mean(thin[voxel_of]) > MOSTLY_THIN:
         return np.ones(len(p), dtype=bool)
-    xyz = centroid.T
+    linked = near[dist2 <= link * link]
     surface = np.flatnonzero(~thin)
-    piece = _components(xyz[surface], link)
+    piece = _subset_components(linked, surface, len(xyz))
     piece_size = np.bincount(piece)
     counts = np.zeros(len(xyz), dtype=bool)
     counts[surface[(piece_size >= body_piece * piece_size.max())[piece]]] = True
@@ -235,21 +287,28 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     body_index = np.flatnonzero(counts)
     body_xy, body = xy[body_index], None
     rest = np.flatnonzero(~counts)
-    appendage = _components(xyz[rest], link)
+    appendage = _subset_components(linked, rest, len(xyz))
     order = np.argsort(appendage, kind="stable")
     bounds = np.flatnonzero(np.diff(appendage[order])) + 1
-    for members in np.split(rest[order], bounds):
-        if len(members) < MIN_APPENDAGE:
-            continue
-        # Cheapest test first: a handle rises and falls, an edge of a box does not.
-        low, high = np.quantile(height[members], [0.05, 0.95])
-        if high - low > level:
-            continue
+    groups = np.split(rest[order], bounds)
+    starts, sizes = np.r_[0, bounds], np.diff(np.r_[0, bounds, len(rest)])
+    # Cheapest test first, for every appendage at once: a handle rises and falls, an edge of a
+    # box does not.
+    big = sizes >= MIN_APPENDAGE
+    by_height = np.lexsort((height[rest[order]], appendage[order]))
+    span = np.zeros(len(groups))
+    if big.any():
+        low, high = _sorted_group_quantiles(height[rest[order]][by_height], starts[big], sizes[big],
+                                            np.array([0.05, 0.95])).T
+        span[big] = high - low
+    body_q = np.array([0.02, 0.98])
+    for members in (groups[g] for g in np.flatnonzero(big & (span <= level))):
         centre = xy[members].mean(axis=0)
         along = np.linalg.svd(xy[members] - centre, full_matrices=False)[2][0]
         # How far the body reaches past the appendage's line on its lesser side (robust to a
         # stray point): about 0 for an edge of the outline, the body's half-width for a handle.
-        low, high = np.quantile((body_xy - centre) @ np.array([-along[1], along[0]]), [0.02, 0.98])
+        across = np.sort((body_xy - centre) @ np.array([-along[1], along[0]]))
+        low, high = _sorted_group_quantiles(across, np.zeros(1, np.intp), np.array([len(across)]), body_q)[0]
         if min(high, -low) > on_outline:
             continue
         body = cKDTree(xyz[body_index]) if body is None else body
@@ -258,17 +317,20 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     return counts[voxel_of]
 
 
-def _neighbourhood_eigenvalues(xyz: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+def _neighbourhood_eigenvalues(xyz: np.ndarray, radius: float,
+                               pairs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The two largest eigenvalues (l2, l1) of the covariance of each point's ``radius`` ball.
 
     ``xyz`` (3, m) are the points' coordinates (metres); a ball holds the points closer than
     ``radius``, the point itself included; the covariance is the ball's raw second moments minus
     the product of its means, as Open3D's ``estimate_covariances``. The pairs come from scipy's
     k-d tree and the moments from sums over them (one thread, no OpenMP pool to wait for on a busy
-    machine); the eigenvalues of the symmetric 3x3 matrices in closed form (Smith 1961).
+    machine); the eigenvalues of the symmetric 3x3 matrices in closed form (Smith 1961). ``pairs``
+    (p, 2): those pairs of points, when already known.
     """
     m = xyz.shape[1]
-    pairs = cKDTree(xyz.T).query_pairs(radius, output_type="ndarray")
+    if pairs is None:
+        pairs = cKDTree(xyz.T).query_pairs(radius, output_type="ndarray")
     own = np.arange(m)
     i = np.concatenate([pairs[:, 0], pairs[:, 1], own])
     j = np.concatenate([pairs[:, 1], pairs[:, 0], own])
