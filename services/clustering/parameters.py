@@ -256,21 +256,37 @@ def top_merge_level(tree: ClusterTree, min_size: int) -> float:
     return float(tree.weights[order][merge_pos[-1]]) if merge_pos else 0.0
 
 
-def _kruskal_merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarray, min_size: int,
-                    keep_last: int) -> list[tuple[int, np.ndarray]]:
-    """At each of the last ``keep_last`` cluster merges: ``(position, component root of every
-    point just before the merge)``."""
+def _kruskal_merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarray, levels: np.ndarray,
+                    min_size: int, keep_last: int) -> list[tuple[int, np.ndarray]]:
+    """The cuts just below each of the last ``keep_last`` cluster merges: ``(cut, component root
+    of every point)``, ``cut`` the position of the first edge at the merge's level (``levels``:
+    the edge weights in ``order``), the roots those of the edges below that level.
+
+    Mutual reachability weights tie often (every edge from a point to a neighbour inside its core
+    distance weighs that core distance), and DBSCAN at ``eps`` keeps every edge of weight up to
+    ``eps``: a merge edge tied with the edge before it cannot be cut off by any ``eps`` above
+    that edge. So a cut is taken below the whole tie group of its merge, not between the merge
+    and the edge before it in the sort; a merge with no lower level has no cut, and merges in one
+    tie group share theirs.
+    """
     merge_pos, steps = _merges(n, rows, cols, order, min_size)
-    wanted = set(merge_pos[-keep_last:])
+    first = np.searchsorted(levels, levels[merge_pos[-keep_last:]], side="left") if merge_pos else []
+    wanted = sorted({int(c) for c in first if c > 0})
     if not wanted:
         return []
-    # Replay the unions, taking a snapshot of the roots just before each wanted merge.
+    # Replay the unions, taking a snapshot of the roots before the first edge of each cut's level.
     parent = np.arange(n)
     out = []
+    pending = iter(wanted)
+    cut = next(pending)
     for pos, ra, rb in steps:
-        if pos in wanted:
-            out.append((pos, _roots(parent)))
+        while cut is not None and pos >= cut:
+            out.append((cut, _roots(parent)))
+            cut = next(pending, None)
         parent[rb] = ra
+    while cut is not None:
+        out.append((cut, _roots(parent)))
+        cut = next(pending, None)
     return out
 
 
@@ -317,7 +333,7 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
     rows, cols, w, core = tree.rows, tree.cols, tree.weights, tree.core
     order = np.argsort(w, kind="stable")
     levels = w[order]
-    snapshots = _kruskal_merges(n, rows, cols, order, min_samples, max_clusters)
+    snapshots = _kruskal_merges(n, rows, cols, order, levels, min_samples, max_clusters)
     if not snapshots:
         return EpsChoice(max(float(levels[0]) * 0.5, _MIN_EPS), 0.0, "no-structure")
     # One seeded order for every cut: a sampled cut scores the first core points in it.
