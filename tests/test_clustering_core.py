@@ -119,6 +119,20 @@ def test_eps_rule_finds_the_clusters_and_no_structure_in_few_points():
     assert len(set(DBSCAN(eps=choice.eps, min_samples=4).fit(one).labels_) - {-1}) == 1
 
 
+def test_a_merge_tied_with_the_edge_before_it_is_cut_below_the_tie():
+    # A point between two groups whose core distance is its distance to both: the edges joining it
+    # to each group weigh the same (its core distance), so the merge edge ties with the edge before
+    # it. DBSCAN at that weight keeps both edges and merges the groups; the scored two-cluster cut
+    # must be one DBSCAN makes (on scenario seeds 101 and 102 the tie merged cups and toy cars).
+    a = np.arange(0.0, 4.01, 0.5)
+    x = np.concatenate([a, [5.0], a + 6.0])[:, None]
+    choice = choose_eps(x, 3)
+    labels = DBSCAN(eps=choice.eps, min_samples=3).fit(x).labels_
+    assert choice.clusters == 2
+    assert len(set(labels) - {-1}) == 2
+    assert len(set(labels[:9])) == 1 and len(set(labels[-9:])) == 1 and labels[0] != labels[-1]
+
+
 # -- identities ----------------------------------------------------------------------------------
 def test_ids_follow_overlap_split_merge_and_are_never_reused():
     prev = np.array([0, 0, 0, 0, 1, 1, 1, 2, 2, -1])
