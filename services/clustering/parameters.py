@@ -16,8 +16,11 @@ the minimum spanning tree (MST) of the *mutual reachability* distance
 HDBSCAN). Walking the MST edges upwards (Kruskal order), an edge that joins two
 components which both already hold ``>= m`` points is a *cluster merge*; just
 below each merge lies a candidate ``eps`` (the geometric middle between the
-merge level and the edge before it), i.e. one candidate per number of
-clusters. Each of the last ``max_clusters`` candidates is scored by the
+merge level and the highest level below it), i.e. one candidate per number of
+clusters. *Below* means below every edge of the merge's weight: mutual
+reachability weights tie often (all edges from a point to the neighbours inside
+its core distance weigh that distance), DBSCAN at ``eps`` keeps every edge up to
+``eps``, and a cut between two tied edges is no cut DBSCAN can make. Each of the last ``max_clusters`` candidates is scored by the
 **silhouette coefficient** (Rousseeuw 1987) of its core points' clusters,
 times the share of percepts that are core (so that a cut leaving most
 percepts as noise does not win by keeping only the tightest ones); the best
