@@ -52,10 +52,7 @@ def main() -> None:
     if not ROLLINS.is_dir():
         print(f"Rollins: {ROLLINS} absent")
         return
-    with open(ROLLINS / "rollins-fgt.txt") as f:
-        situations = list(corpus.read_corpus(f))
-    with open(ROLLINS / "rollins-fgt.gold") as f:
-        gold = corpus.read_gold(f)
+    situations, gold = corpus.read_corpus_and_gold(ROLLINS / "rollins-fgt.txt", ROLLINS / "rollins-fgt.gold")
     for mode in ("refined", "paper"):
         t, c = time.perf_counter(), time.process_time()
         learner = corpus.learn(situations, CrossSituationalLearner(mode))

@@ -68,10 +68,7 @@ def rollins() -> None:
     if not ROLLINS.is_dir():
         print(f"Rollins: {ROLLINS} absent")
         return
-    with open(ROLLINS / "rollins-fgt.txt") as f:
-        situations = list(corpus.read_corpus(f))
-    with open(ROLLINS / "rollins-fgt.gold") as f:
-        gold = corpus.read_gold(f)
+    situations, gold = corpus.read_corpus_and_gold(ROLLINS / "rollins-fgt.txt", ROLLINS / "rollins-fgt.gold")
     for name, params in (("default", {}), ("no one-shot words, no senses", {"one_shot_max": 0, "sense_min_count": 0})):
         f1 = []
         for seed in range(-1, 12):

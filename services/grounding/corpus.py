@@ -103,6 +103,14 @@ def read_gold(lines: Iterable[str]) -> set[tuple[str, str]]:
     return gold
 
 
+def read_corpus_and_gold(corpus_path, gold_path) -> tuple[list[Situation], set[tuple[str, str]]]:
+    """A corpus file's situations (:func:`read_corpus`) and its gold lexicon (:func:`read_gold`)."""
+    with open(corpus_path, encoding="utf-8") as f:
+        situations = list(read_corpus(f))
+    with open(gold_path, encoding="utf-8") as f:
+        return situations, read_gold(f)
+
+
 def learn(situations: Iterable[Situation], learner: CrossSituationalLearner | None = None
           ) -> CrossSituationalLearner:
     """Stream the situations through a learner (default parameters unless one is given)."""
