@@ -2,7 +2,7 @@
 
     python benchmarks/footprint_seeds.py --seeds 0 1 2 3 4 7 11 --cache /tmp/footprint-clouds
 
-Each seed's 125 frames are rendered and perceived once (as ``experiments.paper.perceive`` does);
+Each seed's 125 frames are rendered and perceived once (as ``experiments.features.perceive`` does);
 the grid points and the table plane of every object that the pipeline measures are stored in
 ``--cache`` (one pickle per seed, a few MB), so that size rules can be compared on them without
 rendering again. Printed: per shape, the long and short sides (median [min, max], cm; the largest
@@ -28,7 +28,7 @@ def clouds(seed: int, cache: Path) -> list[dict]:
     path = cache / f"clouds-seed{seed}.pkl"
     if path.exists():
         return pickle.loads(path.read_bytes())
-    from experiments.paper import _perception_pipeline, perceive
+    from experiments.features import _perception_pipeline, perceive
     from services.simulator.scenario import Scenario
 
     measured, original = [], pipeline_module.table_size

@@ -22,7 +22,7 @@ What it runs (scenario seed 0; the experiment's seeded orderings):
   ``run_baseline`` on ordering 1.
 
 Run: ``python benchmarks/golden_learners.py --features FEATURES.npz --write DIR`` then
-``--check DIR``; FEATURES is the experiment's seed-0 features (``paper.save_features``).
+``--check DIR``; FEATURES is the experiment's seed-0 features (``experiments.features.save_features``).
 """
 
 from __future__ import annotations
@@ -36,7 +36,8 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from experiments import paper
+from experiments import baseline, paper
+from experiments import features as features_mod
 from services.grounding.engine import CrossSituationalLearner
 from services.grounding.node import apply_record
 from services.grounding.pooled import PooledLearner
@@ -191,7 +192,7 @@ def bayes_runs(scenario, features) -> dict:
     lexicon = scenario.lexicon()
     order = paper.orderings(2, 0)[0]
     batch = [{"situation": scenario[i].situation, "tokens": list(scenario[i].units),
-              "features": paper._baseline_features(features[i])} for i in order]
+              "features": baseline.baseline_features(features[i])} for i in order]
     model = BayesianGrounder(n_iter=100, seed=0).fit(batch)
     texts = [scenario[i].text for i in order[:30]]
     out = {"fit": {"mappings": model.mappings(), "situation_percepts": model.situation_percepts(),
@@ -215,7 +216,7 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-bayes", action="store_true")
     args = ap.parse_args(argv)
     scenario = Scenario(0)
-    features = paper.load_features(args.features, 0)
+    features = features_mod.load_features(args.features, 0)
     target = args.write or args.check
     if args.write:
         target.mkdir(parents=True, exist_ok=True)

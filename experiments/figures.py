@@ -13,7 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from experiments.paper import ACCURACY_KEYS, SPLITS  # noqa: E402
+from experiments.scoring import ACCURACY_KEYS, SPLITS  # noqa: E402
 
 LEARNERS = ("proposed", "proposed-paper", "baseline", "ablation-perfect-percepts")
 LABELS = {"proposed": "proposed (refined)", "proposed-paper": "proposed (paper mode)", "baseline": "Bayesian baseline",

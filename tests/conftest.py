@@ -131,13 +131,13 @@ def start_service(router: str, tmp_path: Path) -> Iterator[Callable[..., Service
 @pytest.fixture(scope="session")
 def scenario_features(request):
     """Scenario 0's 125 situations and their features: rendered frames through the perception
-    pipeline, joint streams through the actions core (``experiments.paper.cached_features``, cached
+    pipeline, joint streams through the actions core (``experiments.features.cached_features``, cached
     in pytest's cache under a name that follows the code; rendering takes about two minutes)."""
-    paper = pytest.importorskip("experiments.paper")
+    features_mod = pytest.importorskip("experiments.features")
     scenario_mod = pytest.importorskip("services.simulator.scenario")
     pytest.importorskip("services.perception.pipeline")
     scenario = scenario_mod.Scenario(0)
-    return scenario, paper.cached_features(scenario, request.config.cache.mkdir("simulated-features"), workers=2)
+    return scenario, features_mod.cached_features(scenario, request.config.cache.mkdir("simulated-features"), workers=2)
 
 
 # -- helpers shared by several test modules ------------------------------------------------------

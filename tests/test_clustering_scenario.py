@@ -1,9 +1,9 @@
 """Clustering on the simulated robot's real output: the paper's 125 situations rendered as RGB-D
 frames through the perception pipeline, the teleoperated joint streams through the actions core
-(``experiments.paper.extract_features``), then the clustering core with its defaults, online.
+(``experiments.features.extract_features``), then the clustering core with its defaults, online.
 
 The extracted features are cached in pytest's cache directory under a name that follows the code
-(``experiments.paper.cached_features``; rendering costs about a second a frame on the shared machine).
+(``experiments.features.cached_features``; rendering costs about a second a frame on the shared machine).
 """
 
 from __future__ import annotations

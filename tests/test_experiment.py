@@ -14,7 +14,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from experiments import paper
+from experiments import features as features_mod
+from experiments import paper, scoring
 from services.simulator.scenario import AUXILIARY, Scenario
 
 LEXICON = {"red": "color:red", "crimson": "color:red", "cup": "shape:cup", "the": AUXILIARY, "please": AUXILIARY,
@@ -25,7 +26,7 @@ def test_majority_concept_is_the_most_frequent_truth_of_a_percepts_situations():
     percepts = {"a": ["shape:1", "color:1"], "b": ["shape:1", "color:2"], "c": ["shape:1", "color:2"]}
     truth = {"a": {"shape": "shape:cup", "color": "color:red"}, "b": {"shape": "shape:box", "color": "color:red"},
              "c": {"shape": "shape:cup", "color": "color:red"}}
-    assert paper.majority_concepts(percepts, truth) == {"shape:1": "shape:cup", "color:1": "color:red",
+    assert scoring.majority_concepts(percepts, truth) == {"shape:1": "shape:cup", "color:1": "color:red",
                                                          "color:2": "color:red"}
 
 
@@ -35,13 +36,13 @@ def test_score_mappings_counts_right_wrong_and_auxiliary_words():
                           "cup": {"percept": "shape:1"}, "please": {"percept": "shape:0"}},
                 "auxiliary": ["the", "grab"]}
     # right: red, crimson, the; wrong: cup (box percept), please (mapped, not auxiliary), grab (flagged auxiliary)
-    assert paper.score_mappings(mappings, majority, LEXICON) == (3, 3)
-    assert paper.score_mappings({"words": {}, "auxiliary": []}, majority, LEXICON) == (0, 0)
+    assert scoring.score_mappings(mappings, majority, LEXICON) == (3, 3)
+    assert scoring.score_mappings({"words": {}, "auxiliary": []}, majority, LEXICON) == (0, 0)
 
 
 def test_held_out_score_per_modality_and_sentence():
     majority = {"color:0": "color:red", "shape:0": "shape:cup", "action:0": "action:grab"}
-    score = paper.HeldOutScore()
+    score = scoring.HeldOutScore()
     good = [{"token": "grab", "percept": "action:0", "auxiliary": False},
             {"token": "the", "percept": None, "auxiliary": True},
             {"token": "red", "percept": "color:0", "auxiliary": False},
@@ -56,7 +57,7 @@ def test_held_out_score_per_modality_and_sentence():
     assert acc == {"shape": 1.0, "color": 0.5, "action": 1.0, "auxiliary": 0.5, "sentence": 0.5}
     assert score.word_right == Counter({"grab": 2, "cup": 2, "red": 1, "the": 1})
     # Grounded in a percept of the right concept that this situation did not show: wrong.
-    strict = paper.HeldOutScore()
+    strict = scoring.HeldOutScore()
     strict.add(units, concepts, good, majority, observed=["action:0", "color:0", "shape:7"])
     assert strict.accuracy()["shape"] == 0.0 and strict.accuracy()["color"] == 1.0
 
@@ -158,8 +159,8 @@ def test_summary_has_the_contracts_keys_and_curves(reduced_run):
 
 def test_feature_files_keep_seed_split_and_code(features, tmp_path, monkeypatch):
     path = tmp_path / "features.npz"
-    paper.save_features(path, 0, features)
-    reloaded = paper.load_features(path, 0)
+    features_mod.save_features(path, 0, features)
+    reloaded = features_mod.load_features(path, 0)
     assert [f.situation for f in reloaded] == [f.situation for f in features]
     for a, b in zip(reloaded, features):
         np.testing.assert_array_equal(a.action, b.action)
@@ -168,12 +169,12 @@ def test_feature_files_keep_seed_split_and_code(features, tmp_path, monkeypatch)
             for u, v in zip(x, y):
                 np.testing.assert_array_equal(u, v)
     with pytest.raises(ValueError, match="seed"):
-        paper.load_features(path, 1)
+        features_mod.load_features(path, 1)
     with pytest.raises(ValueError, match="split"):
-        paper.load_features(path, 0, use_marks=False)
-    monkeypatch.setattr(paper, "features_code_digest", lambda: "other-code")
+        features_mod.load_features(path, 0, use_marks=False)
+    monkeypatch.setattr(features_mod, "features_code_digest", lambda: "other-code")
     with pytest.raises(ValueError, match="code"):
-        paper.load_features(path, 0)
+        features_mod.load_features(path, 0)
 
 
 def test_cli_writes_summary_and_figures_from_cached_features(features, reduced_run, tmp_path, capsys):
@@ -183,13 +184,13 @@ def test_cli_writes_summary_and_figures_from_cached_features(features, reduced_r
 
     cache = tmp_path / "cache"
     cache.mkdir()
-    paper.save_features(paper.features_path(cache, 0), 0, features)
+    features_mod.save_features(features_mod.features_path(cache, 0), 0, features)
     out = tmp_path / "out"
     args = Namespace(out=str(out), orderings=1, seed=0, no_baseline=True, automatic_split=False,
                      features_cache=str(cache), json=True, quiet=True, workers=1,
                      perfect_percepts=False)
     assert cli.run("experiment", args) == 0
-    assert [p.name for p in cache.iterdir()] == [paper.features_path(cache, 0).name], "the cache was reused"
+    assert [p.name for p in cache.iterdir()] == [features_mod.features_path(cache, 0).name], "the cache was reused"
     printed = json.loads(capsys.readouterr().out)
     written = json.loads((out / "summary.json").read_text())
     assert printed == written
