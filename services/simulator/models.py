@@ -139,3 +139,9 @@ def footprint_radius(shape: str) -> float:
     """Radius (m) of the smallest vertical cylinder around the model: keeps it on the table."""
     vertices = np.concatenate([np.asarray(p.mesh.vertices) for p in build(shape)])
     return float(np.hypot(vertices[:, 0], vertices[:, 1]).max())
+
+
+def footprint(shape: str) -> np.ndarray:
+    """The model's vertices projected on the table, shape (n, 2), metres, model frame: how much of
+    the table it covers at any turn (:func:`services.simulator.scene.place_side_by_side`)."""
+    return np.concatenate([np.asarray(p.mesh.vertices)[:, :2] for p in build(shape)])

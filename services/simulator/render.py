@@ -56,7 +56,12 @@ class Frame:
     plane : ndarray of shape (4,)
         The true table plane in the optical frame.
     object_center : ndarray of shape (3,)
-        The object's true base centre in the optical frame.
+        The object's true base centre in the optical frame (the scene's own object).
+    object_centers : ndarray of shape (k, 3)
+        Every object's true base centre in the optical frame, in :attr:`Scene.objects` order.
+    instances : ndarray of shape (height * width,), uint8
+        Ground truth per pixel: 0 where no object's depth is, else 1 + the object's position in
+        :attr:`Scene.objects`.
     """
 
     points: np.ndarray
@@ -66,15 +71,18 @@ class Frame:
     labels: np.ndarray
     plane: np.ndarray
     object_center: np.ndarray
+    object_centers: np.ndarray | None = None
+    instances: np.ndarray | None = None
 
 
-def _placed_parts(scene: Scene):
-    """The object's parts turned and moved onto the table, world frame."""
-    rot = o3d.geometry.get_rotation_matrix_from_xyz((0.0, 0.0, scene.yaw))
-    parts = models.build(scene.shape)
+def _placed_parts(scene: Scene, which: int = 0):
+    """The parts of object ``which`` of :attr:`Scene.objects` turned and moved onto the table, world frame."""
+    obj = scene.objects[which]
+    rot = o3d.geometry.get_rotation_matrix_from_xyz((0.0, 0.0, obj.yaw))
+    parts = models.build(obj.shape)
     for part in parts:
         part.mesh.rotate(rot, center=(0, 0, 0))
-        part.mesh.translate(scene.position)
+        part.mesh.translate(obj.position)
     return parts
 
 
@@ -122,14 +130,15 @@ def render(scene: Scene) -> Frame:
     rng = np.random.default_rng(scene.noise_seed)
     cam = scene.camera
     raycaster = o3d.t.geometry.RaycastingScene()
-    surfaces = []  # geometry id -> (label, albedo)
+    surfaces = []  # geometry id -> (label, albedo, instance)
     for mesh, label, albedo in _environment(scene):
         raycaster.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-        surfaces.append((label, albedo))
-    for part in _placed_parts(scene):
-        raycaster.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(part.mesh))
-        albedo = scene.albedo if part.material == "body" else np.asarray(models.MATERIALS[part.material])
-        surfaces.append((OBJECT, albedo))
+        surfaces.append((label, albedo, 0))
+    for k, obj in enumerate(scene.objects):
+        for part in _placed_parts(scene, k):
+            raycaster.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(part.mesh))
+            albedo = obj.albedo if part.material == "body" else np.asarray(models.MATERIALS[part.material])
+            surfaces.append((OBJECT, albedo, k + 1))
 
     optical, directions = _rays(scene)
     n = len(optical)
@@ -144,6 +153,7 @@ def render(scene: Scene) -> Frame:
     lut_label = np.array([s[0] for s in surfaces], dtype=np.uint8)
     lut_albedo = np.array([s[1] for s in surfaces], dtype=np.float32)
     labels = np.where(hit, lut_label[geom], MISSING).astype(np.uint8)
+    instances = np.where(hit, np.array([s[2] for s in surfaces], dtype=np.uint8)[geom], 0).astype(np.uint8)
 
     # Surfaces are two-sided for the sensor: turn every normal towards the camera.
     cos_view = np.einsum("ij,ij->i", normals, directions) / np.sqrt(np.einsum("ij,ij->i", directions, directions))
@@ -183,6 +193,7 @@ def render(scene: Scene) -> Frame:
     colors = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
     colors[~valid] = 0
     labels[~valid] = MISSING
+    instances[~valid] = 0
 
     return Frame(
         points=points,
@@ -192,4 +203,6 @@ def render(scene: Scene) -> Frame:
         labels=labels,
         plane=table_plane(scene),
         object_center=cam.world_to_camera(scene.position[None])[0],
+        object_centers=cam.world_to_camera(np.stack([o.position for o in scene.objects])),
+        instances=instances,
     )

@@ -6,6 +6,12 @@ situation gets a rendered RGB-D frame (:mod:`.render`), a teleoperated joint str
 (:mod:`.trajectories`), an instruction drawn from the paper's synonyms (:mod:`.vocabulary`) and
 its ground truth: the three concepts and the concept of every word unit of the instruction.
 
+With ``objects=K`` > 1 every scene has K objects side by side on the table: the one the instruction
+names and does the action on (the *target*, the situation's ``shape`` and ``color``) and K - 1 others,
+each a shape x colour combination other than the target's and each other's; the targets run
+through the 125 combinations (in a new seeded order every 125 situations) for ``count`` situations.
+``objects=1`` is the paper's scenario, the same situations bit for bit.
+
 Everything is derived from ``(seed, index)`` alone, so situation 17 of seed 0 is the same
 whether it is generated first, last or on its own, in any process.
 
@@ -23,7 +29,7 @@ import numpy as np
 
 from common.messages import JointSamples, PointCloud, Utterance
 from services.simulator import models, render, trajectories, vocabulary
-from services.simulator.scene import COLORS, Scene, sample_scene
+from services.simulator.scene import COLORS, Scene, place_side_by_side, sample_scene
 
 SHAPES = models.SHAPES
 ACTIONS = trajectories.ACTIONS
@@ -31,7 +37,8 @@ AUXILIARY = "auxiliary"
 FRAME = "head_rgbd_sensor_rgb_frame"  # the HSR's name for its head camera's optical frame
 
 # Independent random streams of one situation.
-_SCENE, _TRAJECTORY, _UTTERANCE = 0, 1, 2
+_SCENE, _TRAJECTORY, _UTTERANCE, _OTHERS = 0, 1, 2, 3
+MAX_OBJECTS = 4
 
 
 @dataclass(frozen=True)
@@ -56,6 +63,9 @@ class Situation:
         The instruction's word units (multi-word synonyms such as ``"lift up"`` are one unit).
     concepts : tuple of str
         The concept of each unit (``"shape:cup"``, ..., or ``"auxiliary"``).
+    others : tuple of (str, str)
+        Shape and colour of the scene's other objects (none in the paper's scenario), in
+        :attr:`Scene.objects` order after the target.
     """
 
     situation: str
@@ -68,11 +78,17 @@ class Situation:
     text: str
     units: tuple[str, ...]
     concepts: tuple[str, ...]
+    others: tuple[tuple[str, str], ...] = ()
 
     @property
     def truth(self) -> dict[str, str]:
-        """Modality -> true concept of this situation's percepts."""
+        """Modality -> true concept of this situation's percepts (the target's shape and colour)."""
         return {"shape": f"shape:{self.shape}", "color": f"color:{self.color}", "action": f"action:{self.action}"}
+
+    @property
+    def object_truth(self) -> list[dict[str, str]]:
+        """Per object on the table, in :attr:`Scene.objects` order (the target first): modality -> concept."""
+        return [{"shape": f"shape:{sh}", "color": f"color:{c}"} for sh, c in ((self.shape, self.color),) + self.others]
 
     def frame(self) -> render.Frame:
         """Render the camera frame (about 0.2 s)."""
@@ -120,32 +136,55 @@ def _utterance(shape: str, color: str, action: str, seed: int, index: int):
     return sentence.text, tuple(sentence.tokens), concepts
 
 
+def _others(shape: str, color: str, k: int, rng: np.random.Generator) -> list[tuple[str, str]]:
+    """``k`` (shape, colour) pairs, none the target's and no two alike."""
+    pairs = [(sh, c) for sh in SHAPES for c in COLORS if (sh, c) != (shape, color)]
+    return [pairs[i] for i in rng.choice(len(pairs), size=k, replace=False)]
+
+
 @dataclass
 class Scenario:
-    """The 125 situations of the paper's scenario, in a seeded presentation order.
+    """The situations of the paper's scenario, in a seeded presentation order.
 
     Parameters
     ----------
     seed : int
         Fixes the order, every scene, trajectory and instruction.
     prefix : str, optional
-        Situation ID prefix; default ``f"sim{seed}-"``.
+        Situation ID prefix; default ``f"sim{seed}-"`` (``f"sim{seed}x{objects}-"`` with several objects).
+    objects : int
+        Objects on the table in every scene, 1 to :data:`MAX_OBJECTS` (module doc).
+    count : int, optional
+        Situations; default 125 (every combination once). With one object it must be 125.
     """
 
     seed: int = 0
     prefix: str | None = None
+    objects: int = 1
+    count: int | None = None
     _cache: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self):
+        if not 1 <= self.objects <= MAX_OBJECTS:
+            raise ValueError(f"objects: {self.objects}, expected 1 to {MAX_OBJECTS}")
+        n = len(combinations())
+        if self.count is None:
+            self.count = n
+        if self.count < 1 or (self.objects == 1 and self.count != n):
+            raise ValueError(f"count: {self.count}; " + ("one object per scene is the paper's 125 situations"
+                                                        if self.objects == 1 else "expected at least 1"))
         if self.prefix is None:
-            self.prefix = f"sim{self.seed}-"
+            self.prefix = f"sim{self.seed}-" if self.objects == 1 else f"sim{self.seed}x{self.objects}-"
 
     @cached_property
     def order(self) -> list[tuple[str, str, str]]:
-        """The combinations in presentation order."""
+        """The target combinations in presentation order (a new seeded order every 125)."""
         combos = combinations()
-        perm = np.random.default_rng([self.seed, 125]).permutation(len(combos))
-        return [combos[i] for i in perm]
+        out = []
+        for cycle in range(-(-self.count // len(combos))):
+            key = [self.seed, 125] if cycle == 0 else [self.seed, 125, cycle]
+            out += [combos[i] for i in np.random.default_rng(key).permutation(len(combos))]
+        return out[:self.count]
 
     def __len__(self) -> int:
         return len(self.order)
@@ -156,17 +195,29 @@ class Scenario:
         if index not in self._cache:
             shape, color, action = self.order[index]
             text, units, concepts = _utterance(shape, color, action, self.seed, index)
+            scene = sample_scene(shape, color, _rng(self.seed, index, _SCENE))
+            others = ()
+            if self.objects > 1:
+                rng = _rng(self.seed, index, _OTHERS)
+                while True:  # four wide objects may not fit across the table: other objects then
+                    others = tuple(_others(shape, color, self.objects - 1, rng))
+                    try:
+                        scene = place_side_by_side(scene, list(others), rng)
+                        break
+                    except ValueError:
+                        continue
             self._cache[index] = Situation(
                 situation=f"{self.prefix}{index:03d}",
                 index=index,
                 shape=shape,
                 color=color,
                 action=action,
-                scene=sample_scene(shape, color, _rng(self.seed, index, _SCENE)),
+                scene=scene,
                 trajectory=trajectories.simulate_action(action, _rng(self.seed, index, _TRAJECTORY)),
                 text=text,
                 units=units,
                 concepts=concepts,
+                others=others,
             )
         return self._cache[index]
 

@@ -1,4 +1,5 @@
-"""Random tabletop scenes: one object of the paper's scenario on a table, a wall behind, a head camera.
+"""Random tabletop scenes: one object of the paper's scenario (or several side by side) on a table, a
+wall behind, a head camera.
 
 A :class:`Scene` is a plain description (numbers only); :mod:`services.simulator.render` turns it
 into a point cloud. The world frame is the robot's base frame: x forward, y left, z up, metres,
@@ -13,6 +14,10 @@ Defaults and why
 - Table: a 0.70–0.74 m high top (kitchen and office tables), its front edge 0.25 m ahead of the
   robot, pushed against a wall 1.25 m ahead, wide enough to fill the view.
 - Object: anywhere 0.55–0.85 m ahead and ±0.20 m to the side, turned at random about the vertical.
+- Several objects (:func:`place_side_by_side`): side by side across the table, 0.62–0.78 m ahead,
+  within ±0.30 m of the middle (what the camera sees whole at that range, with the pan), at least
+  5 cm apart so that they never touch (perception tells touching objects apart by creases, not
+  what these scenes test).
 - Colours: the paper's five, each a base in HSV varied per object in hue (a few degrees), saturation
   and brightness (±12 %), as real yellow or pink objects differ from one another.
 - Lighting: one directional light from above at a random azimuth and elevation, an ambient term,
@@ -21,7 +26,7 @@ Defaults and why
 from __future__ import annotations
 
 import colorsys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -100,6 +105,27 @@ class Camera:
 
 
 @dataclass(frozen=True)
+class SceneObject:
+    """One more object on the table beside the scene's own.
+
+    Attributes
+    ----------
+    shape, color : str
+    albedo : ndarray of shape (3,)
+    position : ndarray of shape (3,)
+        Base centre in the world frame (on the table top), metres.
+    yaw : float
+        Turn about the vertical, radians.
+    """
+
+    shape: str
+    color: str
+    albedo: np.ndarray
+    position: np.ndarray
+    yaw: float
+
+
+@dataclass(frozen=True)
 class Scene:
     """Everything needed to render one situation's frame.
 
@@ -125,6 +151,9 @@ class Scene:
     table_albedo, wall_albedo : ndarray of shape (3,)
     noise_seed : int
         Seed of the sensor noise drawn at render time.
+    others : tuple of SceneObject
+        The other objects on the table (none in the paper's scenario); the scene's own object
+        (``shape``, ``color``, ...) is the one the instruction names.
     """
 
     shape: str
@@ -141,6 +170,12 @@ class Scene:
     table_albedo: np.ndarray = field(default_factory=lambda: np.array([0.60, 0.60, 0.57]))
     wall_albedo: np.ndarray = field(default_factory=lambda: np.array([0.86, 0.85, 0.81]))
     noise_seed: int = 0
+    others: tuple[SceneObject, ...] = ()
+
+    @property
+    def objects(self) -> tuple[SceneObject, ...]:
+        """Every object on the table, the scene's own first."""
+        return (SceneObject(self.shape, self.color, self.albedo, self.position, self.yaw),) + tuple(self.others)
 
 
 def sample_albedo(color: str, rng: np.random.Generator) -> np.ndarray:
@@ -197,6 +232,76 @@ def sample_scene(shape: str, color: str, rng: np.random.Generator) -> Scene:
         table_albedo=np.array([0.60, 0.60, 0.57]) * rng.uniform(0.9, 1.1),
         noise_seed=int(rng.integers(2**31)),
     )
+
+
+LAYOUT_AHEAD = (0.62, 0.78)
+LAYOUT_HALF_WIDTH = 0.30
+LAYOUT_GAP = 0.05
+
+
+def _lateral_extent(shape: str, yaw: float) -> tuple[float, float]:
+    xy = models.footprint(shape)
+    y = xy[:, 0] * np.sin(yaw) + xy[:, 1] * np.cos(yaw)
+    return float(y.min()), float(y.max())
+
+
+def place_side_by_side(scene: Scene, others: list[tuple[str, str]], rng: np.random.Generator) -> Scene:
+    """The scene with ``others`` (shape, colour) beside its own object, every object moved and
+    turned so that all stand side by side across the table, never touching.
+
+    The objects' order across the table is random; each keeps at least :data:`LAYOUT_GAP` from its
+    neighbours' footprints (their vertices at their turn), the free width is shared out at random,
+    and each stands at its own random distance ahead. When random turns leave no room, each object
+    is turned to its narrowest across the table.
+
+    Parameters
+    ----------
+    scene : Scene
+        From :func:`sample_scene` (its camera, lighting and own object's colour are kept).
+    others : list of (shape, colour)
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    scene : Scene
+        The same scene when ``others`` is empty.
+    """
+    if not others:
+        return scene
+    for shape, _ in others:
+        if shape not in models.SHAPES:
+            raise ValueError(f"unknown shape {shape!r}; expected one of {models.SHAPES}")
+    shapes = [scene.shape] + [sh for sh, _ in others]
+    width = 2 * LAYOUT_HALF_WIDTH
+    free = -1.0
+    for _ in range(50):
+        yaws = rng.uniform(0, 2 * np.pi, len(shapes))
+        spans = [_lateral_extent(sh, y) for sh, y in zip(shapes, yaws)]
+        free = width - sum(hi - lo for lo, hi in spans) - LAYOUT_GAP * (len(shapes) - 1)
+        if free >= 0:
+            break
+    if free < 0:
+        grid = np.linspace(0, np.pi, 37)
+        yaws = np.array([min(grid, key=lambda y, sh=sh: np.diff(_lateral_extent(sh, y))[0]) for sh in shapes])
+        spans = [_lateral_extent(sh, y) for sh, y in zip(shapes, yaws)]
+        free = width - sum(hi - lo for lo, hi in spans) - LAYOUT_GAP * (len(shapes) - 1)
+        if free < 0:
+            raise ValueError(f"{len(shapes)} objects ({', '.join(shapes)}) do not fit side by side on the table")
+    shares = rng.dirichlet(np.ones(len(shapes) + 1)) * free
+    order = rng.permutation(len(shapes))
+    ahead = rng.uniform(*LAYOUT_AHEAD, len(shapes))
+    y_left = LAYOUT_HALF_WIDTH  # world y grows to the left; objects are laid out from the left edge
+    lateral = np.zeros(len(shapes))
+    for rank, k in enumerate(order):
+        lo, hi = spans[k]
+        y_left -= shares[rank] + (LAYOUT_GAP if rank else 0.0)
+        lateral[k] = y_left - hi
+        y_left -= hi - lo
+    z = scene.table_height
+    placed = [np.array([ahead[k], lateral[k], z]) for k in range(len(shapes))]
+    extra = tuple(SceneObject(sh, c, sample_albedo(c, rng), placed[k + 1], float(yaws[k + 1]))
+                  for k, (sh, c) in enumerate(others))
+    return replace(scene, position=placed[0], yaw=float(yaws[0]), others=extra)
 
 
 def table_plane(scene: Scene) -> np.ndarray:
