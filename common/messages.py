@@ -387,18 +387,32 @@ class ActionFeatures(Message):
 
 @dataclass
 class PerceptClusters(Message):
-    """Percept IDs of one situation after a clustering run, and the earlier situations it relabeled."""
+    """Percept IDs of one situation after a clustering run, and the earlier situations it relabeled.
+
+    ``objects`` (optional, contract v2): per object of the situation's ObjectFeatures, in ``index``
+    order, ``{"index": int, "percepts": [str]}``; ``action``: the action percept or None;
+    ``relabeled_objects``: earlier situation -> its new ``objects``. A version-1 message has none
+    of them (``objects`` and ``relabeled_objects`` empty, ``action`` None).
+    """
 
     situation: str
     revision: int
     percepts: list[str]
     relabeled: dict[str, list[str]] = field(default_factory=dict)
+    objects: list[dict] | None = None
+    action: str | None = None
+    relabeled_objects: dict[str, list[dict]] = field(default_factory=dict)
 
     max_bytes: ClassVar[int] = 16 * 1024 * 1024
 
     def to_wire(self) -> dict:
-        return {"situation": self.situation, "revision": int(self.revision), "percepts": list(self.percepts),
-                "relabeled": {k: list(v) for k, v in self.relabeled.items()}}
+        out = {"situation": self.situation, "revision": int(self.revision), "percepts": list(self.percepts),
+               "relabeled": {k: list(v) for k, v in self.relabeled.items()}}
+        if self.objects is not None:
+            out["objects"] = _objects_wire(self.objects)
+            out["action"] = self.action
+            out["relabeled_objects"] = {k: _objects_wire(v) for k, v in self.relabeled_objects.items()}
+        return out
 
     @classmethod
     def from_wire(cls, d: dict) -> PerceptClusters:
@@ -411,8 +425,45 @@ class PerceptClusters(Message):
             if not isinstance(k, str) or not k:
                 raise ContractError("relabeled", "keys must be non-empty situation strings")
             relabeled[k] = _percept_list(v, f"relabeled.{k}")
+        objects = None if d.get("objects") is None else _object_percepts(d["objects"], "objects")
+        action = d.get("action")
+        if action is not None:
+            action = _percept_list([action], "action")[0]
+        raw = d.get("relabeled_objects") or {}
+        if not isinstance(raw, dict):
+            raise ContractError("relabeled_objects", "expected a map situation -> objects list")
+        relabeled_objects = {}
+        for k, v in raw.items():
+            if not isinstance(k, str) or not k:
+                raise ContractError("relabeled_objects", "keys must be non-empty situation strings")
+            relabeled_objects[k] = _object_percepts(v, f"relabeled_objects.{k}")
         return cls(situation=situation, revision=_int(d, "revision", minimum=0),
-                   percepts=_percept_list(_req(d, "percepts"), "percepts"), relabeled=relabeled)
+                   percepts=_percept_list(_req(d, "percepts"), "percepts"), relabeled=relabeled,
+                   objects=objects, action=action, relabeled_objects=relabeled_objects)
+
+
+def _objects_wire(objects: list[dict]) -> list[dict]:
+    return [{"index": int(o["index"]), "percepts": list(o["percepts"])} for o in objects]
+
+
+def _object_percepts(v: Any, name: str) -> list[dict]:
+    """A PerceptClusters ``objects`` list: ``{"index": int >= 0, "percepts": [str]}``, indices rising."""
+    if not isinstance(v, (list, tuple)):
+        raise ContractError(name, "expected a list of {index, percepts}")
+    if len(v) > MAX_PERCEPTS_PER_SITUATION:
+        raise ContractError(name, f"{len(v)} objects; a situation has at most {MAX_PERCEPTS_PER_SITUATION}")
+    out = []
+    for k, o in enumerate(v):
+        where = f"{name}[{k}]"
+        if not isinstance(o, dict):
+            raise ContractError(where, "expected a map {index, percepts}")
+        index = o.get("index")
+        if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+            raise ContractError(f"{where}.index", f"expected an integer >= 0, got {index!r}")
+        if out and index <= out[-1]["index"]:
+            raise ContractError(where, f"index {index} after {out[-1]['index']}: objects go in rising index order")
+        out.append({"index": index, "percepts": _percept_list(_req(o, "percepts"), f"{where}.percepts")})
+    return out
 
 
 def _entry_map(v: Any, name: str, target: str) -> dict[str, dict]:

@@ -52,6 +52,9 @@ def test_big_endian_input_is_sent_little_endian():
     _objects(),
     ActionFeatures("s1", np.arange(30, dtype=np.float32), 4),
     PerceptClusters("s1", 3, ["shape:1", "color:0", "action:2"], {"s0": ["shape:1"]}),
+    PerceptClusters("s1", 3, ["shape:1", "color:0", "shape:2", "action:2"], {"s0": ["shape:1"]},
+                    [{"index": 0, "percepts": ["shape:1", "color:0"]}, {"index": 2, "percepts": ["shape:2"]}],
+                    "action:2", {"s0": [{"index": 0, "percepts": ["shape:1"]}]}),
     Mappings(2, {"coke": {"percept": "shape:1", "count": 2, "confidence": 0.5}},
              {"shape:1": {"word": "coke", "count": 2, "confidence": 0.5}}, ["the"], ["lift up"]),
     Interpretation(["the"], [{"token": "the", "percept": None, "auxiliary": True, "confidence": 1.0}]),
@@ -98,6 +101,15 @@ def _wire(msg, **changes):
      "vector"),
     (PerceptClusters, _wire(PerceptClusters("s", 1, ["shape:1"]), percepts=["shape1"]), "percepts"),
     (PerceptClusters, _wire(PerceptClusters("s", 1, ["shape:1"]), relabeled={"s0": "shape:1"}), "relabeled.s0"),
+    (PerceptClusters, _wire(PerceptClusters("s", 1, ["shape:1"]), objects=[{"index": 1, "percepts": []},
+                                                                           {"index": 0, "percepts": []}]),
+     "objects[1]"),
+    (PerceptClusters, _wire(PerceptClusters("s", 1, ["shape:1"]), objects=[{"index": -1, "percepts": []}]),
+     "objects[0].index"),
+    (PerceptClusters, _wire(PerceptClusters("s", 1, ["shape:1"]), action="action2"), "action"),
+    (PerceptClusters, _wire(PerceptClusters("s", 1, ["shape:1"]),
+                            relabeled_objects={"s0": [{"index": 0, "percepts": ["shape"]}]}),
+     "relabeled_objects.s0[0].percepts"),
     (Utterance, packb({"situation": "s", "text": 3}), "text"),
     (Utterance, b"\xc1garbage", "payload"),
     (Utterance, msgpack.packb([1, 2]), "payload"),
@@ -116,6 +128,11 @@ def test_version_2_messages_with_their_optional_fields_decode():
                       "action": "action:2", "relabeled_objects": {"s1": [{"index": 0, "percepts": ["shape:1"]}]}})
     c = decode(PerceptClusters, clusters)
     assert c.percepts == ["shape:1", "color:0", "action:2"] and c.relabeled == {"s1": ["shape:1"]}
+    assert c.objects == [{"index": 0, "percepts": ["shape:1", "color:0"]}] and c.action == "action:2"
+    assert c.relabeled_objects == {"s1": [{"index": 0, "percepts": ["shape:1"]}]}
+    v1 = decode(PerceptClusters, packb({"situation": "s", "revision": 0, "percepts": ["shape:1"], "relabeled": {}}))
+    assert (v1.objects, v1.action, v1.relabeled_objects) == (None, None, {})
+    assert "objects" not in v1.to_wire(), "a message without objects stays a version-1 message"
     assert decode(PerceptClusters, packb({"situation": "s", "revision": 0, "percepts": [], "action": None})).percepts == []
     sense = {"percept": "shape:1", "count": 3, "confidence": 0.75}
     mappings = packb({"situations": 3, "words": {"coke": {**sense, "senses": [sense, {**sense, "percept": "color:2"}]}},

@@ -71,6 +71,9 @@ class ClusterResult:
     revision: int
     percepts: list[str]
     relabeled: dict[str, list[str]]
+    objects: list[dict] = field(default_factory=list)  # per object, in the order given: {"index", "percepts"}
+    action: str | None = None
+    relabeled_objects: dict[str, list[dict]] = field(default_factory=dict)
 
 
 @dataclass
@@ -246,8 +249,9 @@ class ClusteringEngine:
         last = self.run(names[-1], also=names[:-1])
         first = self.revision - 1
         self.revision += len(batch) - 1
-        out = [ClusterResult(name, first + i + 1, self.percepts(name), {}) for i, name in enumerate(names[:-1])]
-        return out + [ClusterResult(last.situation, self.revision, last.percepts, last.relabeled)]
+        out = [self._result(self._index[name], first + i + 1, {}) for i, name in enumerate(names[:-1])]
+        last.revision = self.revision
+        return out + [last]
 
     # -- restart -----------------------------------------------------------------------------
     def restore_situation(self, situation: str, shapes, colors, action) -> None:
@@ -343,8 +347,32 @@ class ClusteringEngine:
         current = self._index[situation]
         touched.discard(current)
         touched.difference_update(self._index[name] for name in also)
-        relabeled = {self.situations[s].name: self.percepts_of(s) for s in sorted(touched)}
-        return ClusterResult(situation, self.revision, self.percepts_of(current), relabeled)
+        return self._result(current, self.revision, sorted(touched))
+
+    def _result(self, s: int, revision: int, relabeled: list[int]) -> ClusterResult:
+        names = [self.situations[r].name for r in relabeled]
+        return ClusterResult(self.situations[s].name, revision, self.percepts_of(s),
+                             {n: self.percepts_of(r) for n, r in zip(names, relabeled)}, self.objects_of(s),
+                             self.action_of(s), {n: self.objects_of(r) for n, r in zip(names, relabeled)})
+
+    def _pid(self, modality: str, i: int | None) -> str | None:
+        ids = self.modalities[modality].ids
+        pid = int(ids[i]) if i is not None and i < len(ids) else -1
+        return f"{modality}:{pid}" if pid >= 0 else None
+
+    def objects_of(self, s: int) -> list[dict]:
+        """Per object of the situation at position ``s``, in the order it was given: ``{"index":
+        position, "percepts": [shape and colour percepts, noise left out]}``."""
+        rec = self.situations[s]
+        out = []
+        for k, (i_shape, i_color) in enumerate(zip(rec.shape, rec.color)):
+            own = [p for p in (self._pid(SHAPE, i_shape), self._pid(COLOR, i_color)) if p is not None]
+            out.append({"index": k, "percepts": own})
+        return out
+
+    def action_of(self, s: int) -> str | None:
+        """The action percept of the situation at position ``s`` (None: no action, or noise)."""
+        return self._pid(ACTION, self.situations[s].action)
 
     def percepts_of(self, s: int) -> list[str]:
         """Percept list of the situation at position ``s`` (see module doc)."""
@@ -365,6 +393,14 @@ class ClusteringEngine:
     def percepts(self, situation: str) -> list[str]:
         """Current percept list of a situation by name (KeyError when unknown)."""
         return self.percepts_of(self._index[situation])
+
+    def objects(self, situation: str) -> list[dict]:
+        """Current per-object percepts of a situation by name (:meth:`objects_of`; KeyError when unknown)."""
+        return self.objects_of(self._index[situation])
+
+    def action_percept(self, situation: str) -> str | None:
+        """Current action percept of a situation by name (:meth:`action_of`; KeyError when unknown)."""
+        return self.action_of(self._index[situation])
 
     def labels(self, modality: str) -> np.ndarray:
         """Current public IDs of every stored percept of a modality, shape (n,), -1 noise."""

@@ -77,6 +77,9 @@ class ClusteringNode:
         self.namespaces = namespaces
         self.repeat_percepts = repeat_percepts
         self.engine = ClusteringEngine(configs)
+        # The ObjectFeatures indices of the situations whose objects are not numbered 0, 1, ...
+        # (the engine numbers them by position); lost on a restart, when positions are published.
+        self._indices: dict[str, list[int]] = {}
         self.state = ClusteringState(state_dir) if state_dir else None
         if self.state is not None:
             n = self.state.load(self.engine)
@@ -179,9 +182,13 @@ class ClusteringNode:
             return
         try:
             if kind == "objects":
-                objects = [(o.shape, o.color, o.extent) for o in msg.objects]
+                ordered = sorted(msg.objects, key=lambda o: o.index)
+                objects = [(o.shape, o.color, o.extent) for o in ordered]
                 self.engine.validate(objects, None)
                 fresh = self.join.add_objects(sit, objects, now)
+                indices = [o.index for o in ordered]
+                if fresh and indices != list(range(len(indices))):
+                    self._indices[sit] = indices
             else:
                 self.engine.validate(None, msg.vector)
                 fresh = self.join.add_action(sit, msg.vector, now)
@@ -237,16 +244,46 @@ class ClusteringNode:
                 self.state.save(self.engine)
 
     def _publish(self, result) -> None:
-        self._put(result.situation, result.revision, result.percepts, result.relabeled)
+        objects = dict(result.relabeled_objects)
+        objects[result.situation] = result.objects
+        self._put(result.situation, result.revision, result.percepts, result.relabeled, objects,
+                  {result.situation: result.action})
 
-    def _put(self, situation: str, revision: int, percepts: list[str], relabeled: dict) -> None:
+    def _objects(self, situation: str, objects: dict | None) -> list[dict] | None:
+        """The objects of a (qualified) situation with their ObjectFeatures indices: from this run's
+        result when it has them, else the engine's current ones (None for an unknown situation)."""
+        if objects is not None and situation in objects:
+            own = objects[situation]
+        elif situation in self.engine:
+            own = self.engine.objects(situation)
+        else:
+            return None
+        indices = self._indices.get(situation)
+        if indices is None:
+            return own
+        return [{"index": indices[o["index"]], "percepts": o["percepts"]} for o in own]
+
+    def _message(self, ns: str | None, situation: str, revision: int, percepts: list[str], relabeled: dict,
+                 objects: dict | None, actions: dict | None) -> PerceptClusters:
+        """One PerceptClusters; ``objects`` and ``actions`` are keyed by qualified names."""
+        q = (lambda s: s) if ns is None else (lambda s: fleet.qualify(ns, s))
+        own = self._objects(q(situation), objects)
+        if actions is not None and q(situation) in actions:
+            action = actions[q(situation)]
+        else:
+            action = self.engine.action_percept(q(situation)) if q(situation) in self.engine else None
+        relabeled_objects = {name: o for name in relabeled if (o := self._objects(q(name), objects)) is not None}
+        return PerceptClusters(situation=situation, revision=revision, percepts=percepts, relabeled=relabeled,
+                               objects=own, action=action if own is not None else None,
+                               relabeled_objects=relabeled_objects)
+
+    def _put(self, situation: str, revision: int, percepts: list[str], relabeled: dict, objects: dict | None = None,
+             actions: dict | None = None) -> None:
         if self.namespaces is None:
-            self._pub.put(encode(PerceptClusters(situation=situation, revision=revision, percepts=percepts,
-                                                 relabeled=relabeled)))
+            self._pub.put(encode(self._message(None, situation, revision, percepts, relabeled, objects, actions)))
             return
         for ns, sit, own, others in fleet.route_relabels(situation, percepts, relabeled):
-            self._pubs[ns].put(encode(PerceptClusters(situation=sit, revision=revision, percepts=own,
-                                                      relabeled=others)))
+            self._pubs[ns].put(encode(self._message(ns, sit, revision, own, others, objects, actions)))
 
     def close(self) -> None:
         for s in self._subs + self._tokens:
