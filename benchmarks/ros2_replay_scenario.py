@@ -43,7 +43,7 @@ def main() -> int:
 
     from deploy.demo import query_mappings
     from deploy.launcher import Stack
-    from experiments.paper import majority_concepts, score_mappings
+    from experiments.scoring import majority_concepts, score_mappings
     from services.simulator.scenario import Scenario
 
     with socket.socket() as s:

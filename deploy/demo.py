@@ -254,7 +254,7 @@ def interpret(session: zenoh.Session, keys: Keys, text: str, timeout: float = 10
 def evaluate(session: zenoh.Session, keys: Keys, scenario, report: DriveReport, mappings: dict) -> dict:
     """Word -> percept -> true concept, correct/false mappings and accuracy (learned and tested on
     the situations played), with the experiment's own scoring (:mod:`experiments.paper`)."""
-    from experiments.paper import HeldOutScore, majority_concepts, score_mappings
+    from experiments.scoring import HeldOutScore, majority_concepts, score_mappings
 
     played = [scenario[int(sid.rsplit("-", 1)[1])] for sid in report.situations]
     truth = {s.situation: s.truth for s in played}

@@ -65,7 +65,7 @@ class Truth:
         self.truth, self.lexicon = truth, lexicon
 
     def score(self, mappings: dict, percepts: dict[str, list[str]]) -> tuple[int, int]:
-        from experiments.paper import majority_concepts, score_mappings
+        from experiments.scoring import majority_concepts, score_mappings
 
         seen = {sid: p for sid, p in percepts.items() if sid in self.truth}
         return score_mappings(mappings, majority_concepts(seen, self.truth), self.lexicon)

@@ -23,6 +23,17 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
                         help="processes rendering and perceiving the situations (one per CPU, at most 2)")
     parser.add_argument("--perfect-percepts", action="store_true",
                         help="also report the ablation: the grounding engine fed the true concepts (labels) as percepts")
+    parser.add_argument("--objects", type=int, default=1, metavar="K",
+                        help="objects side by side in every scene, 1 to 4; the instruction names one of them "
+                             "(1: the paper's experiment)")
+    parser.add_argument("--situations", type=int, default=None, metavar="N",
+                        help="situations learned in each ordering with several objects (default 250; one object: 125)")
+    parser.add_argument("--new-scenes", type=int, default=None, metavar="M",
+                        help="with several objects: scenes never seen in learning whose instruction is resolved "
+                             "to an object after learning (default 100)")
+    parser.add_argument("--beside", metavar="SUMMARY", default=None,
+                        help="with several objects: the summary.json of a one-object run, whose learning curve "
+                             "the scenes figure draws beside this one's")
     parser.add_argument("--json", action="store_true", help="print summary.json on standard output")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -33,17 +44,33 @@ def run(name: str, args: argparse.Namespace) -> int:
     if args.orderings < 1:
         print("--orderings must be >= 1", file=sys.stderr)
         return 2
+    objects = getattr(args, "objects", 1)
+    situations, new_scenes = getattr(args, "situations", None), getattr(args, "new_scenes", None)
+    if not 1 <= objects <= 4:
+        print("--objects must be 1 to 4", file=sys.stderr)
+        return 2
+    if objects == 1 and (situations not in (None, 125) or new_scenes):
+        print("--situations and --new-scenes need --objects 2 or more (one object: the paper's 125 situations)",
+              file=sys.stderr)
+        return 2
+    if (situations is not None and situations < 2) or (new_scenes is not None and new_scenes < 0):
+        print("--situations must be >= 2 and --new-scenes >= 0", file=sys.stderr)
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result = paper.run_experiment(args.orderings, args.seed, baseline=not args.no_baseline,
                                   use_marks=not args.automatic_split, progress=not args.quiet,
                                   workers=args.workers, perfect_percepts=args.perfect_percepts,
-                                  features_cache=args.features_cache)
+                                  features_cache=args.features_cache, objects=objects, situations=situations,
+                                  new_scenes=new_scenes)
     summary = paper.summarize(result)
     summary["actions_split"] = "automatic" if args.automatic_split else "marks"
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     (out / "summary.md").write_text(figures.markdown(summary))
     paths = figures.write_figures(summary, out)
+    if objects > 1:
+        beside = json.loads(Path(args.beside).read_text()) if getattr(args, "beside", None) else None
+        paths.append(figures.plot_scenes(summary, out / "scenes.png", beside))
     if args.json:
         print(json.dumps(summary))
     else:

@@ -15,11 +15,12 @@ import numpy as np  # noqa: E402
 
 from experiments.scoring import ACCURACY_KEYS, SPLITS  # noqa: E402
 
-LEARNERS = ("proposed", "proposed-paper", "baseline", "ablation-perfect-percepts")
+LEARNERS = ("proposed", "proposed-paper", "proposed-union", "baseline", "ablation-perfect-percepts")
 LABELS = {"proposed": "proposed (refined)", "proposed-paper": "proposed (paper mode)", "baseline": "Bayesian baseline",
+          "proposed-union": "proposed, learning from the union of the objects' percepts",
           "ablation-perfect-percepts": "ablation: true concepts as percepts"}
 COLORS = {"proposed": "tab:blue", "proposed-paper": "tab:cyan", "baseline": "tab:orange",
-          "ablation-perfect-percepts": "tab:gray"}
+          "proposed-union": "tab:purple", "ablation-perfect-percepts": "tab:gray"}
 
 
 def _ran(summary: dict, learner: str) -> bool:
@@ -119,6 +120,49 @@ def _pct(x: float) -> str:
     return "–" if x != x else f"{100 * x:.1f} %"
 
 
+def plot_scenes(summary: dict, path: Path, beside: dict | None = None) -> Path:
+    """Correct mappings after each situation with several objects per scene (each learner of the
+    ``scenes`` section), beside a one-object run's curve (``beside``: its summary) when given."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    k = summary["objects"]
+    for name, entry in summary["scenes"].items():
+        c = entry["curves"]
+        m, sd = np.array(c["correct_mean"]), np.array(c["correct_sd"])
+        x = np.arange(1, len(m) + 1)
+        label = f"{k} objects per scene, " + ("referent resolved" if name == "proposed" else "union of percepts")
+        ax.plot(x, m, color=COLORS.get(name, "tab:blue"), label=label)
+        ax.fill_between(x, m - sd, m + sd, color=COLORS.get(name, "tab:blue"), alpha=0.2, lw=0)
+    if beside is not None:
+        m, sd = np.array(beside["curves"]["correct_mean"]), np.array(beside["curves"]["correct_sd"])
+        x = np.arange(1, len(m) + 1)
+        ax.plot(x, m, color="tab:green", label="one object per scene")
+        ax.fill_between(x, m - sd, m + sd, color="tab:green", alpha=0.2, lw=0)
+    ax.axhline(summary["vocabulary"], color="gray", ls="--", lw=1)
+    ax.set_xlabel("situations learned")
+    ax.set_ylabel("correct mappings")
+    ax.set_title(f"Correct mappings after each situation ({summary['orderings']} orderings, mean ± sd)")
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _scenes_markdown(summary: dict) -> list[str]:
+    if "scenes" not in summary:
+        return []
+    lines = ["", f"## Scenes with {summary['objects']} objects", "",
+             "| learner | correct mappings after all | referent resolution on new scenes | action | unresolved |",
+             "| --- | --- | --- | --- | --- |"]
+    for name, entry in summary["scenes"].items():
+        r = entry.get("referents")
+        ref = (f"{_pct(r['referent_accuracy_mean'])} of {r['scenes_per_ordering']}", _pct(r["action_accuracy_mean"]),
+               f"{r['unresolved_mean']:.1f}") if r else ("–", "–", "–")
+        lines.append(f"| {LABELS.get(name, name)} | {summary[name]['all']['correct_mappings_mean']:.1f} ± "
+                     f"{summary[name]['all']['correct_mappings_sd']:.1f} | " + " | ".join(ref) + " |")
+    return lines
+
+
 def markdown(summary: dict) -> str:
     """``summary.md``: the tables of the paper's results, as measured."""
     lines = [f"# The paper's experiment, reproduced",
@@ -155,6 +199,7 @@ def markdown(summary: dict) -> str:
                   "| --- | --- | --- | --- |"]
         for m, c in summary["clusters"].items():
             lines.append(f"| {m} | {c['ari_mean']:.3f} ± {c['ari_sd']:.3f} | {c['clusters_mean']:.1f} | {c['noise_mean']:.1f} |")
+    lines += _scenes_markdown(summary)
     p = summary["perception"]
     lines += ["", "## Run", "",
               f"- objects found per situation (count: situations): {p['objects_per_situation']}",

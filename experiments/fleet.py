@@ -47,7 +47,7 @@ from common.keys import Keys
 from common.messages import ActionFeatures, ObjectFeature, ObjectFeatures, PerceptClusters, Utterance, decode, encode
 from common.runtime import HelpFormatter
 from common.zenoh_config import build_config
-from experiments.paper import majority_concepts, score_mappings
+from experiments.scoring import majority_concepts, score_mappings
 from services.simulator.vocabulary import ACTIONS, COLORS, SHAPES, ground_truth, scenario
 
 REPO = Path(__file__).resolve().parents[1]

@@ -42,13 +42,14 @@ from __future__ import annotations
 import time
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from experiments.baseline import run_baseline
 from experiments.features import SituationFeatures, cached_features, extract_features
 from experiments.proposed import run_perfect_percepts, run_proposed
+from experiments.scenes import novel_scenes, run_scenes, scenes_summary
 from experiments.scoring import ACCURACY_KEYS, SPLITS, OrderingResult, SplitResult, occurrences
 from services.simulator.scenario import Scenario
 
@@ -65,6 +66,9 @@ class ExperimentResult:
     scenario_occurrences: Counter
     seconds: dict[str, float]
     baseline_reason: str = ""
+    objects: int = 1
+    learned: int = 125  # situations the orderings run through (the rest: new scenes)
+    new_scenes: list[int] = field(default_factory=list)
 
 
 def orderings(n_orderings: int, seed: int, n: int = 125) -> list[list[int]]:
@@ -75,19 +79,32 @@ def orderings(n_orderings: int, seed: int, n: int = 125) -> list[list[int]]:
 def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = True, use_marks: bool = True,
                    modes: Sequence[str] = ("refined", "paper"), progress: bool = True,
                    features: Sequence[SituationFeatures] | None = None, workers: int = 1,
-                   perfect_percepts: bool = False, features_cache=None) -> ExperimentResult:
+                   perfect_percepts: bool = False, features_cache=None, objects: int = 1,
+                   situations: int | None = None, new_scenes: int | None = None) -> ExperimentResult:
     """The paper's protocol (module doc). ``features`` may be passed to skip rendering/perception;
     else they are extracted, through :func:`cached_features` when ``features_cache`` names a directory.
 
     ``perfect_percepts`` adds the ablation :func:`run_perfect_percepts` as learner
     ``"ablation-perfect-percepts"``.
+
+    ``objects`` > 1 runs :mod:`experiments.scenes` instead: ``situations`` learned (default 250) in
+    each ordering, then ``new_scenes`` (default 100) never seen scenes resolved; no baseline (it
+    takes one object per situation) and no ablation.
     """
     from tqdm import tqdm
 
-    scenario = Scenario(seed)
-    lexicon = scenario.lexicon()
-    n = len(scenario)
-    total = (0 if features is not None else n) + n_orderings * n + (n_orderings * 2 if baseline else 0)
+    if objects == 1:
+        if situations not in (None, 125) or new_scenes:
+            raise ValueError("one object per scene is the paper's 125 situations, with no new scenes")
+        scenario = Scenario(seed)
+        n = len(scenario)
+    else:
+        n = 250 if situations is None else int(situations)
+        new_scenes = 100 if new_scenes is None else int(new_scenes)
+        scenario = Scenario(seed, objects=objects, count=n + new_scenes)
+        baseline = perfect_percepts = False
+    lexicon = Scenario(seed).lexicon()
+    total = (0 if features is not None else len(scenario)) + n_orderings * n + (n_orderings * 2 if baseline else 0)
     seconds = {}
     with tqdm(total=total, desc="experiment", unit="step", disable=not progress, dynamic_ncols=True) as bar:
         t = time.perf_counter()
@@ -101,8 +118,12 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
         seconds["features"] = time.perf_counter() - t
         t = time.perf_counter()
         results = []
+        fresh = novel_scenes(scenario, range(n), range(n, len(scenario))) if objects > 1 else []
         for k, order in enumerate(orderings(n_orderings, seed, n)):
             bar.set_postfix_str(f"proposed, ordering {k + 1}/{n_orderings}")
+            if objects > 1:
+                results.append(run_scenes(scenario, features, order, lexicon, fresh, modes[0], progress=bar.update))
+                continue
             result = run_proposed(scenario, features, order, lexicon, modes, progress=bar.update)
             if perfect_percepts:
                 result.splits["ablation-perfect-percepts"] = run_perfect_percepts(scenario, order, lexicon, modes[0])
@@ -117,8 +138,10 @@ def run_experiment(n_orderings: int = 10, seed: int = 0, *, baseline: bool = Tru
                 base.append(run_baseline(scenario, features, order, lexicon, seed=seed + k))
                 bar.update(2)
         seconds["baseline"] = time.perf_counter() - t
-    reason = "" if baseline else "disabled (--no-baseline)"
-    return ExperimentResult(seed, results, base, lexicon, list(features), occurrences(list(scenario)), seconds, reason)
+    reason = "" if baseline else ("disabled (--no-baseline)" if objects == 1 else
+                                  "the Bayesian baseline takes one object per situation")
+    return ExperimentResult(seed, results, base, lexicon, list(features), occurrences([scenario[i] for i in range(n)]),
+                            seconds, reason, objects, n, fresh)
 
 
 def _split_summary(results: Sequence[SplitResult]) -> dict:
@@ -149,8 +172,12 @@ def _split_summary(results: Sequence[SplitResult]) -> dict:
 def summarize(result: ExperimentResult) -> dict:
     """summary.json: the contract's keys for ``proposed`` and ``baseline``, each split, and more."""
     learners = list(result.orderings[0].splits)
-    out: dict = {"seed": result.seed, "orderings": len(result.orderings), "situations": len(result.features),
+    out: dict = {"seed": result.seed, "orderings": len(result.orderings), "situations": result.learned,
                  "vocabulary": len(result.lexicon)}
+    if result.objects > 1:
+        out["objects"] = result.objects
+        out["new_scenes"] = len(result.new_scenes)
+        out["scenes"] = scenes_summary(result.orderings)
     for name in learners:
         out[name] = {split: _split_summary([o.splits[name][split] for o in result.orderings]) for split in SPLITS}
     if result.baseline is None:

@@ -124,6 +124,8 @@ class OrderingResult:
     seconds_per_situation: float = 0.0
     clusters: dict[str, dict[str, float]] = field(default_factory=dict)  # modality -> ari, clusters, noise
     errors: list[str] = field(default_factory=list)  # situations the clustering core failed on
+    curves: dict[str, dict[str, list[int]]] = field(default_factory=dict)  # several objects: learner -> curves
+    referents: dict[str, dict] = field(default_factory=dict)  # several objects: learner -> resolution tallies
 
 
 

@@ -105,7 +105,7 @@ def test_a_mug_handle_does_not_count_in_the_sides_but_a_thin_object_keeps_its_le
 def _perceived(seed: int, index: int):
     """The extent (with and without the footprint rule) of the largest object of a simulated frame."""
     from common.messages import PointCloud, decode, encode
-    from experiments.paper import perceive
+    from experiments.features import perceive
     from services.perception.pipeline import PerceptionPipeline
     from services.simulator.scenario import Scenario
 
