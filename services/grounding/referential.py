@@ -1,0 +1,127 @@
+"""Learning from scenes with several objects: the words of a situation refer to one object among several.
+
+Cross-situational learning's classic case (the instruction "lift up the red cup" with a red cup, a
+white box and a yellow book in view). Fed the union of every object's percepts, the learner must
+find the target's percepts among the distractors' by co-occurrence alone, and its auxiliary rule
+(a word more frequent than twice the most frequent percept) weakens, since each percept is seen in
+more situations. :class:`SceneLearner` wraps a :class:`~services.grounding.engine.CrossSituationalLearner`
+and gives it, for each situation, the percepts of the object the words best explain
+(:func:`services.grounding.referents.resolve_referent` over what the learner has grounded so far)
+and the action; while no object stands out (nothing grounded yet, or a tie), the union.
+Every ``revisit`` situations it resolves every earlier scene again with what it knows now and
+relabels the learner's record of those whose object changed (``relabel`` updates only that
+situation's counts), so that the early scenes, learned from the union, are re-read once the words
+are grounded.
+
+A situation with at most one object is passed through untouched (its flat percepts, as given),
+so one-object scenes learn exactly as without this wrapper.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from services.grounding.referents import resolve_referent
+
+
+@dataclass
+class Scene:
+    """What the wrapper keeps of one learned situation."""
+
+    percepts: list[str]
+    objects: list[dict] | None
+    action: str | None
+    text: str | None
+    tokens: list[str] | None
+    chosen: int | None = None  # position in ``objects`` of the object learned from; None: the union
+
+
+class SceneLearner:
+    """Resolve each multi-object situation's referent before learning it (module doc).
+
+    Parameters
+    ----------
+    learner : CrossSituationalLearner
+    min_confidence : float
+        A referent is learned from alone when its confidence (best minus second best object
+        score, :mod:`services.grounding.referents`) reaches this; below, the union.
+    revisit : int
+        Resolve every earlier multi-object scene again every this many situations (0: never).
+    resolve : bool
+        False learns every scene from the union of its objects' percepts (the plain learner).
+    """
+
+    def __init__(self, learner, *, min_confidence: float = 0.5, revisit: int = 25, resolve: bool = True):
+        self.learner = learner
+        self.min_confidence = float(min_confidence)
+        self.revisit_every = int(revisit)
+        self.resolve = bool(resolve)
+        self.scenes: dict[str, Scene] = {}
+        self._since = 0
+
+    def _choose(self, scene: Scene) -> int | None:
+        if not self.resolve or not scene.objects or len(scene.objects) < 2:
+            return None
+        grounded = self.learner.interpret(text=scene.text, tokens=scene.tokens)["grounded"]
+        positioned = [{"index": k, "percepts": o["percepts"]} for k, o in enumerate(scene.objects)]
+        ref = resolve_referent(grounded, positioned)
+        return ref["object"] if ref["object"] is not None and ref["confidence"] >= self.min_confidence else None
+
+    @staticmethod
+    def _learned(scene: Scene) -> list[str]:
+        if scene.chosen is None:
+            return list(scene.percepts)
+        own = list(scene.objects[scene.chosen]["percepts"])
+        return own + ([scene.action] if scene.action else [])
+
+    def partial_fit(self, situation: str, percepts: Sequence[str], *, objects: Sequence[dict] | None = None,
+                    action: str | None = None, text: str | None = None,
+                    tokens: Sequence[str] | None = None) -> bool:
+        """Learn one situation (``objects``/``action``: contract v2's PerceptClusters fields; None
+        for a version-1 message, learned from ``percepts``). Returns False for a repeat."""
+        situation = str(situation)
+        if situation in self.scenes:
+            return False
+        scene = Scene(list(percepts), [dict(o) for o in objects] if objects is not None else None, action, text,
+                      list(tokens) if tokens is not None else None)
+        scene.chosen = self._choose(scene)
+        learned = self.learner.partial_fit(situation, self._learned(scene), text=text, tokens=tokens)
+        if learned:
+            self.scenes[situation] = scene
+            self._since += 1
+            if self.revisit_every and self._since >= self.revisit_every:
+                self.revisit()
+        return learned
+
+    def relabel(self, situation: str, percepts: Sequence[str], objects: Sequence[dict] | None = None) -> bool:
+        """An earlier situation's new percepts (and objects, when the message has them)."""
+        scene = self.scenes.get(str(situation))
+        if scene is None:
+            return self.learner.relabel(situation, percepts)
+        scene.percepts = list(percepts)
+        if objects is not None:
+            scene.objects = [dict(o) for o in objects]
+        scene.action = next((p for p in percepts if p.startswith("action:")), None)
+        if scene.chosen is not None and (not scene.objects or scene.chosen >= len(scene.objects)):
+            scene.chosen = None
+        return self.learner.relabel(situation, self._learned(scene))
+
+    def revisit(self) -> int:
+        """Resolve every multi-object scene again; relabel those whose object changed. Returns how many."""
+        self._since = 0
+        if not self.resolve:
+            return 0
+        # Every choice from the same grounding first (a relabel invalidates it), then the relabels.
+        changed = [(sid, c) for sid, scene in self.scenes.items()
+                   if scene.objects and len(scene.objects) > 1 and (c := self._choose(scene)) != scene.chosen]
+        for sid, chosen in changed:
+            self.scenes[sid].chosen = chosen
+            self.learner.relabel(sid, self._learned(self.scenes[sid]))
+        return len(changed)
+
+    # The rest of the learner's interface, read through.
+    def mappings(self) -> dict:
+        return self.learner.mappings()
+
+    def interpret(self, text: str | None = None, tokens: Sequence[str] | None = None) -> dict:
+        return self.learner.interpret(text=text, tokens=tokens)
