@@ -507,13 +507,25 @@ class Mappings(Message):
 
 @dataclass
 class Interpretation(Message):
-    """An instruction grounded word by word: ``grounded[i]`` is ``{"token", "percept", "auxiliary", "confidence"}``."""
+    """An instruction grounded word by word: ``grounded[i]`` is ``{"token", "percept", "auxiliary", "confidence"}``.
+
+    Resolved against a scene (contract v2, ``situation=``): ``referent`` ``{"object": int or None,
+    "confidence": float, "candidates": [{"object": int, "score": float}, ...]}`` and ``action``
+    ``{"percept": str or None, "confidence": float}``; both None otherwise.
+    """
 
     tokens: list[str]
     grounded: list[dict]
+    referent: dict | None = None
+    action: dict | None = None
 
     def to_wire(self) -> dict:
-        return {"tokens": list(self.tokens), "grounded": list(self.grounded)}
+        out = {"tokens": list(self.tokens), "grounded": list(self.grounded)}
+        if self.referent is not None:
+            out["referent"] = self.referent
+        if self.action is not None:
+            out["action"] = self.action
+        return out
 
     @classmethod
     def from_wire(cls, d: dict) -> Interpretation:
@@ -526,7 +538,29 @@ class Interpretation(Message):
                 raise ContractError(f"grounded[{i}]", "expected a map with a 'token' string")
             if g.get("percept") is not None and not isinstance(g["percept"], str):
                 raise ContractError(f"grounded[{i}].percept", "expected a string or null")
-        return cls(tokens=tokens, grounded=grounded)
+        referent = d.get("referent")
+        if referent is not None:
+            if not isinstance(referent, dict):
+                raise ContractError("referent", "expected a map {object, confidence, candidates}")
+            obj = referent.get("object")
+            if obj is not None and (isinstance(obj, bool) or not isinstance(obj, int)):
+                raise ContractError("referent.object", "expected an integer or null")
+            _float(referent, "confidence")
+            candidates = referent.get("candidates", [])
+            if not isinstance(candidates, list):
+                raise ContractError("referent.candidates", "expected a list of {object, score}")
+            for i, c in enumerate(candidates):
+                if not isinstance(c, dict) or isinstance(c.get("object"), bool) or not isinstance(c.get("object"), int):
+                    raise ContractError(f"referent.candidates[{i}]", "expected a map with an integer 'object'")
+                _float(c, "score")
+        action = d.get("action")
+        if action is not None:
+            if not isinstance(action, dict):
+                raise ContractError("action", "expected a map {percept, confidence}")
+            if action.get("percept") is not None and not isinstance(action["percept"], str):
+                raise ContractError("action.percept", "expected a string or null")
+            _float(action, "confidence")
+        return cls(tokens=tokens, grounded=grounded, referent=referent, action=action)
 
 
 def encode(msg: Message) -> bytes:

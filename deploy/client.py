@@ -39,6 +39,9 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
         g.add_argument("--percept", default=None, help="only this percept's mapping, e.g. color:1")
     if name == "interpret":
         parser.add_argument("text", help="the instruction to ground, e.g. \"lift up the red bottle\"")
+        parser.add_argument("--situation", default=None, metavar="ID",
+                            help="also resolve it against this situation's scene: which object it means and "
+                                 "which action it asks for (latest: the newest scene clustered)")
     if name == "say":
         parser.add_argument("text", help="the instruction as spoken")
         parser.add_argument("--situation", required=True, help="the situation it belongs to")
@@ -209,7 +212,10 @@ def run(name: str, args: argparse.Namespace) -> int:
                     _print_mappings(m)
                 return 0
             if name == "interpret":
-                d = get_one(session, f"{keys.interpret}?text={quote(args.text, safe='')}", args.timeout)
+                sel = f"{keys.interpret}?text={quote(args.text, safe='')}"
+                if args.situation is not None:
+                    sel += f";situation={quote(args.situation, safe='')}"
+                d = get_one(session, sel, args.timeout)
                 it = Interpretation.from_wire(d)
                 if args.json:
                     print(json.dumps(it.to_wire()))
@@ -217,6 +223,13 @@ def run(name: str, args: argparse.Namespace) -> int:
                     for g in it.grounded:
                         what = "auxiliary" if g.get("auxiliary") else (g.get("percept") or "?")
                         print(f"  {g['token']:<16} {what:<10} {float(g.get('confidence') or 0):.2f}")
+                    if it.referent is not None:
+                        r = it.referent
+                        scores = ", ".join(f"{c['object']}: {c['score']:.2f}" for c in r.get("candidates", []))
+                        print(f"referent: object {r['object'] if r['object'] is not None else 'none'} "
+                              f"(confidence {r['confidence']:.2f}; scores {scores or 'no objects'})")
+                    if it.action is not None:
+                        print(f"action: {it.action['percept'] or 'none'} (confidence {it.action['confidence']:.2f})")
                 return 0
             if name == "say":
                 msg = Utterance(situation=args.situation, text=args.text, tokens=args.tokens)

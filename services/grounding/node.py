@@ -32,6 +32,8 @@ from services.grounding.answers import Answers
 from services.grounding.engine import CrossSituationalLearner
 from services.grounding.join import HalfJoin, Slot
 from services.grounding.pooled import PooledLearner
+from services.grounding.referents import resolve
+from services.grounding.scene_book import SceneBook
 from services.grounding.store import GroundingStore
 
 #: Characters of an instruction ``interpret`` grounds at most; a spoken instruction is a sentence,
@@ -129,6 +131,9 @@ class GroundingNode:
         # messages (a publisher cache replaying history after a restart) are then ignored, so the
         # subscriptions can take history and a restart misses no relabel.
         self.revisions: dict[str, int] = {}
+        # Each clustered situation's objects, for grounding/interpret?situation= (not kept on disk:
+        # after a restart, the scenes clustered since).
+        self.scenes = SceneBook()
 
         learner_class = CrossSituationalLearner if namespaces is None else PooledLearner
 
@@ -235,6 +240,7 @@ class GroundingNode:
     def _take_clusters(self, c: PerceptClusters) -> None:
         if not self._trusted_revision(c):
             return
+        self._record_scenes(c)
         for situation, percepts in c.relabeled.items():
             pending = self.join.get(situation)
             if self._known(situation):
@@ -251,6 +257,13 @@ class GroundingNode:
             self._bound_pending()
         if c.relabeled:
             self._publish(c.situation)
+
+    def _record_scenes(self, c: PerceptClusters) -> None:
+        ns = None if self.namespaces is None else fleet.split(c.situation)[0]
+        for situation, objects in c.relabeled_objects.items():
+            action = next((p for p in c.relabeled.get(situation, []) if p.startswith("action:")), None)
+            self.scenes.record(situation, c.revision, objects, action, newest=False)
+        self.scenes.record(c.situation, c.revision, c.objects, c.action, namespace=ns)
 
     def _try_join(self, situation: str, slot: Slot) -> None:
         if slot.utterance is None or slot.clusters is None or situation not in self.join:
@@ -334,6 +347,37 @@ class GroundingNode:
         return self.answers.get(ns, self._empty)
 
     @staticmethod
+    def _reply_now(query: zenoh.Query, params: dict[str, str], body: dict) -> None:
+        """Reply an answer that is not cached (it depends on more than the lexicon)."""
+        if params.get("format", "msgpack") == "json":
+            query.reply(query.key_expr, dumps_json(body), encoding=zenoh.Encoding(JSON))
+        else:
+            query.reply(query.key_expr, packb(body), encoding=zenoh.Encoding(MSGPACK))
+
+    def _scene_of(self, query: zenoh.Query, situation: str) -> list[dict]:
+        """The objects of the scene a ``situation=`` parameter names (``latest``: the newest one
+        clustered; in a fleet, a robot's own key names its own situations)."""
+        ns = None
+        if self.namespaces is not None and str(query.key_expr) != "grounding/interpret":
+            try:
+                ns = self.namespaces.namespace_of(query.key_expr, "grounding/interpret")
+            except ValueError as exc:
+                raise QueryError(str(exc)) from None
+        if not situation.strip():
+            raise QueryError("situation= is empty: give a situation ID or latest")
+        if situation == "latest":
+            name = self.scenes.latest(ns)
+            if name is None:
+                raise QueryError("situation=latest: no situation's objects have been clustered yet")
+        else:
+            name = situation if ns is None else fleet.qualify(ns, situation)
+        objects = self.scenes.objects(name)
+        if objects is None:
+            raise QueryError(f"situation {situation!r}: no clustered objects known (not clustered yet, clustered "
+                             f"without per-object percepts, or too long ago)")
+        return objects
+
+    @staticmethod
     def _reply_err(query: zenoh.Query, params: dict[str, str], what: str) -> None:
         body = {"error": what}
         if params.get("format") == "json":
@@ -365,9 +409,9 @@ class GroundingNode:
         params: dict[str, str] = {}
         try:
             params = self._params(query)
-            unknown = set(params) - {"text", "format"}
+            unknown = set(params) - {"text", "situation", "format"}
             if unknown:
-                raise QueryError(f"unknown parameter(s) {sorted(unknown)}; use text= and format=json")
+                raise QueryError(f"unknown parameter(s) {sorted(unknown)}; use text=, situation= and format=json")
             text = params.get("text")
             if text is None and query.payload is not None:
                 raw = query.payload.to_bytes()
@@ -380,6 +424,12 @@ class GroundingNode:
             if len(text) > MAX_INTERPRET_CHARS:
                 raise QueryError(f"text of {len(text)} characters; an instruction has at most {MAX_INTERPRET_CHARS}")
             answers = self._answers_of(query, "grounding/interpret")
+            if "situation" in params:
+                objects = self._scene_of(query, params["situation"])
+                body = answers.view.interpret(text=text)
+                body.update(resolve(body["grounded"], objects))
+                self._reply_now(query, params, body)
+                return
             self._reply(query, params, answers, ("interpret", text), lambda: answers.view.interpret(text=text))
         except (QueryError, UnicodeDecodeError) as exc:
             self.log.warning("bad interpret query %s: %s", query.selector, exc)
@@ -405,5 +455,6 @@ def _qualified(msg, namespace: str):
     """A robot's message with its situation names qualified by its namespace."""
     if isinstance(msg, PerceptClusters):
         return replace(msg, situation=fleet.qualify(namespace, msg.situation),
-                       relabeled={fleet.qualify(namespace, k): v for k, v in msg.relabeled.items()})
+                       relabeled={fleet.qualify(namespace, k): v for k, v in msg.relabeled.items()},
+                       relabeled_objects={fleet.qualify(namespace, k): v for k, v in msg.relabeled_objects.items()})
     return replace(msg, situation=fleet.qualify(namespace, msg.situation))
