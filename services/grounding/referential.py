@@ -51,7 +51,7 @@ class SceneLearner:
         False learns every scene from the union of its objects' percepts (the plain learner).
     """
 
-    def __init__(self, learner, *, min_confidence: float = 0.5, revisit: int = 25, resolve: bool = True):
+    def __init__(self, learner, *, min_confidence: float = 0.25, revisit: int = 25, resolve: bool = True):
         self.learner = learner
         self.min_confidence = float(min_confidence)
         self.revisit_every = int(revisit)
