@@ -84,6 +84,12 @@ def run(name: str, args: argparse.Namespace) -> int:
                 acc = ", ".join(f"{k} {100 * v:.1f} %" for k, v in b[split]["accuracy"].items())
                 print(f"baseline {split}: correct mappings {b[split]['correct_mappings_mean']:.1f} ± "
                       f"{b[split]['correct_mappings_sd']:.1f}, false {b[split]['false_mappings_mean']:.1f}; accuracy {acc}")
+        for name, entry in summary.get("scenes", {}).items():
+            r = entry.get("referents")
+            if r:
+                print(f"{name}: referent resolution on {r['scenes_per_ordering']} new scenes "
+                      f"{100 * r['referent_accuracy_mean']:.1f} %, action {100 * r['action_accuracy_mean']:.1f} %, "
+                      f"unresolved {r['unresolved_mean']:.1f} per ordering")
         if summary["baseline"].get("status") != "run":
             print(f"baseline: not run ({summary['baseline'].get('reason', '')})")
         print(f"wrote {out / 'summary.json'}, {out / 'summary.md'}, " + ", ".join(str(p) for p in paths), file=sys.stderr)

@@ -1,0 +1,74 @@
+"""The experiment on scenes with several objects (``experiments/scenes.py``), on synthetic features.
+
+The simulator's scenes and instructions, with each object's features drawn around its true shape,
+colour and action (well separated, like a perfect perception's), so that the run is cheap and what
+it tests is the experiment's own logic: per-object truth, the learners side by side, the 60/40
+held-out scenes, the referent resolution on new scenes and the summary."""
+from __future__ import annotations
+
+import numpy as np
+
+from experiments import scenes
+from experiments.features import SituationFeatures
+from experiments.paper import orderings, summarize, ExperimentResult
+from services.simulator.scenario import COLORS, SHAPES, Scenario
+from services.simulator.trajectories import ACTIONS
+
+
+def _synthetic(scenario: Scenario, seed: int = 0) -> list[SituationFeatures]:
+    rng = np.random.default_rng(seed)
+    vfh = {s: rng.dirichlet(np.full(308, 0.3)) for s in SHAPES}
+    extent = {s: rng.uniform(0.03, 0.25, 3) for s in SHAPES}
+    color = {c: rng.dirichlet(np.full(40, 0.3)) for c in COLORS}
+    action = {a: rng.normal(0, 1, 30) for a in ACTIONS}
+    out = []
+    for sit in scenario:
+        objs = [(sit.shape, sit.color)] + list(sit.others)
+        order = rng.permutation(len(objs))  # perception lists objects by size, not target first
+        found = [(rng.dirichlet(vfh[objs[k][0]] * 3000 + 1e-3).astype(np.float32),
+                  rng.dirichlet(color[objs[k][1]] * 2000 + 1e-3).astype(np.float32),
+                  (extent[objs[k][0]] * rng.uniform(0.97, 1.03, 3)).astype(np.float32)) for k in order]
+        out.append(SituationFeatures(sit.situation, found, (action[sit.action] + rng.normal(0, 0.02, 30)).astype(np.float32),
+                                     3, object_truth=[int(k) for k in order]))
+    return out
+
+
+def test_scenes_experiment_learns_resolves_and_summarizes():
+    scenario = Scenario(0, objects=3, count=160)
+    features = _synthetic(scenario)
+    lexicon = Scenario(0).lexicon()
+    fresh = scenes.novel_scenes(scenario, range(140), range(140, 160))
+    assert fresh == list(range(140, 160)), "with random other objects every new scene is new"
+    assert scenes.novel_scenes(scenario, range(140), [3, 150]) == [150]
+    order = orderings(1, 0, 140)[0]
+    result = scenes.run_scenes(scenario, features, order, lexicon, fresh)
+    assert set(result.splits) == {"proposed", "proposed-union"} and not result.errors
+    assert len(result.curves["proposed"]["correct"]) == 140
+    resolved = result.referents["proposed"]
+    assert resolved["scenes"] == 20 and resolved["referent_right"] >= 18, resolved
+    assert resolved["action_right"] >= 18
+    assert result.splits["proposed"]["all"].correct_mappings >= 40
+    assert result.clusters["shape"]["ari"] > 0.95 and result.clusters["color"]["ari"] > 0.95
+    # The held-out words were scored against the target object only: accuracy is high, not trivially 1.
+    acc = result.splits["proposed"]["all"].test.accuracy()
+    assert acc["shape"] >= 0.9 and acc["color"] >= 0.9
+    summary = summarize(ExperimentResult(0, [result], None, lexicon, features, scenes.occurrences(
+        [scenario[i] for i in range(140)]), {}, "one object per situation", 3, 140, fresh))
+    assert summary["objects"] == 3 and summary["situations"] == 140 and summary["new_scenes"] == 20
+    ref = summary["scenes"]["proposed"]["referents"]
+    assert ref["referent_accuracy_mean"] == resolved["referent_right"] / 20
+    assert len(summary["scenes"]["proposed-union"]["curves"]["correct_mean"]) == 140
+
+
+def test_truth_is_taken_per_perceived_object():
+    scenario = Scenario(0, objects=2, count=2)
+    sit = scenario[0]
+    feat = SituationFeatures(sit.situation, [None, None], np.zeros(30), 1, object_truth=[1, 0])
+    state = scenes._Percepts()
+    state.update(sit.situation, ["shape:0", "color:0", "shape:1", "color:1", "action:2"],
+                 [{"index": 0, "percepts": ["shape:0", "color:0"]}, {"index": 1, "percepts": ["shape:1", "color:1"]}])
+    percepts, truth = state.items([sit], {sit.situation: feat})
+    assert truth[f"{sit.situation}#0"]["shape"] == f"shape:{sit.others[0][0]}"
+    assert truth[f"{sit.situation}#1"]["shape"] == f"shape:{sit.shape}"
+    assert percepts[f"{sit.situation}#action"] == ["action:2"]
+    assert state.target(sit, feat) == ["shape:1", "color:1", "action:2"]
