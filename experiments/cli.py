@@ -27,10 +27,11 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
                         help="objects side by side in every scene, 1 to 4; the instruction names one of them "
                              "(1: the paper's experiment)")
     parser.add_argument("--situations", type=int, default=None, metavar="N",
-                        help="situations learned in each ordering with several objects (default 250; one object: 125)")
+                        help="situations learned in each ordering with several objects; 250 when not given "
+                             "(one object: always the paper's 125)")
     parser.add_argument("--new-scenes", type=int, default=None, metavar="M",
                         help="with several objects: scenes never seen in learning whose instruction is resolved "
-                             "to an object after learning (default 100)")
+                             "to an object after learning; 100 when not given")
     parser.add_argument("--beside", metavar="SUMMARY", default=None,
                         help="with several objects: the summary.json of a one-object run, whose learning curve "
                              "the scenes figure draws beside this one's")
