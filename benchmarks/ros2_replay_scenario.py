@@ -40,7 +40,7 @@ def replay_scenario(bag: str, rate: float = 20.0, seed: int = 0, settle: float =
     """
     from deploy.demo import query_mappings
     from deploy.launcher import Stack
-    from experiments.paper import majority_concepts, score_mappings
+    from experiments.scoring import majority_concepts, score_mappings
     from services.simulator.scenario import Scenario
 
     with socket.socket() as s:

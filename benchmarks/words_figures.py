@@ -4,9 +4,9 @@ feedback.
 
 - per vocabulary (``reconstructed``, ``paper``, ``homonyms``), 10 orderings of scenario seed 0: correct
   mappings after all 125 situations and at 60/40, the 60/40 held-out accuracy, every word heard
-  in the first 75 (``experiments.paper.run_perfect_percepts``, the experiment's ablation);
+  in the first 75 (``experiments.proposed.run_perfect_percepts``, the experiment's ablation);
 - homonyms: per ordering, the homonyms with every sense and the false senses of any word
-  (``experiments.paper.score_senses``);
+  (``experiments.scoring.score_senses``);
 - feedback on 10 % of the situations (``experiments.tutor.SimulatedTutor``): situations needed to
   reach 40 correct mappings with and without;
 - Rollins (FGT coding): F1 in the file's order and over 12 shuffled orders, with the default
@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from experiments import paper
+from experiments.proposed import run_perfect_percepts
+from experiments.scoring import score_senses
 from experiments.tutor import SimulatedTutor
 from services.grounding import corpus
 from services.grounding.engine import CrossSituationalLearner
@@ -39,7 +41,7 @@ def robot(vocabulary: str) -> None:
     for k, order in enumerate(paper.orderings(10, 0)):
         curve: list = []
         homonym = senses if any(len(c) > 1 for c in senses.values()) else None
-        r = paper.run_perfect_percepts(sc, order, lexicon, curve=curve, senses=homonym)
+        r = run_perfect_percepts(sc, order, lexicon, curve=curve, senses=homonym)
         full.append(r["all"].correct_mappings)
         split.append(r["60/40"].correct_mappings)
         heard.append(len({u for i in order[:75] for u in sc[i].units}))
@@ -47,11 +49,11 @@ def robot(vocabulary: str) -> None:
         learner = CrossSituationalLearner()
         for i in order:
             learner.partial_fit(sc[i].situation, list(sc[i].truth.values()), text=sc[i].text)
-        s = paper.score_senses(learner.mappings(), {c: c for c in lexicon.values()}, senses)
+        s = score_senses(learner.mappings(), {c: c for c in lexicon.values()}, senses)
         homonyms.append(s["complete"])
         false.append(s["false_senses"])
         tutor, taught = SimulatedTutor(0.1, k), []
-        paper.run_perfect_percepts(sc, order, lexicon, tutor=tutor, curve=taught, senses=homonym)
+        run_perfect_percepts(sc, order, lexicon, tutor=tutor, curve=taught, senses=homonym)
         to40.append(paper.situations_to_reach(np.array(curve), 40))
         to40_fb.append(paper.situations_to_reach(np.array(taught), 40))
         given.append(tutor.given)
