@@ -72,3 +72,26 @@ def test_truth_is_taken_per_perceived_object():
     assert truth[f"{sit.situation}#1"]["shape"] == f"shape:{sit.shape}"
     assert percepts[f"{sit.situation}#action"] == ["action:2"]
     assert state.target(sit, feat) == ["shape:1", "color:1", "action:2"]
+
+
+def test_several_objects_refuse_what_their_scoring_does_not_know(tmp_path, capsys):
+    from argparse import Namespace
+
+    import pytest
+
+    from experiments import cli, paper
+
+    # a homonym or a tutor would be scored as if absent: refused before any work
+    with pytest.raises(ValueError, match="reconstructed vocabulary only"):
+        paper.run_experiment(1, 0, objects=2, vocabulary="homonyms", features=[], progress=False)
+    with pytest.raises(ValueError, match="tutor"):
+        paper.run_experiment(1, 0, objects=2, feedback=0.1, features=[], progress=False)
+    args = Namespace(out=str(tmp_path), orderings=1, seed=0, no_baseline=True, automatic_split=False,
+                     features_cache=None, json=True, quiet=True, workers=1, perfect_percepts=False,
+                     vocabulary="paper", feedback=0.0, objects=3, situations=None, new_scenes=None)
+    assert cli.run("experiment", args) == 2
+    assert "--objects 1" in capsys.readouterr().err
+    # the paper vocabulary counts its words for the 125 situations, whatever the objects
+    assert len(Scenario(0, vocabulary="paper", objects=2)) == 125
+    with pytest.raises(ValueError, match="counts its words"):
+        Scenario(0, vocabulary="paper", objects=2, count=200)

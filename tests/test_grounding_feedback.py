@@ -124,6 +124,28 @@ def test_service_takes_feedback_and_keeps_it_after_a_restart(start_service, zses
     assert mappings().words == before.words, svc2.log()
 
 
+def test_service_resolves_a_feedback_object_through_the_scene(start_service, zsession):
+    svc = start_service("grounding")
+    time.sleep(0.5)
+    combo, sentence = list(scenario(3))[0]
+    shape, color, action = perfect_percepts(combo)
+    other = ["shape:99", "color:99"]
+    objects = [{"index": 0, "percepts": other}, {"index": 2, "percepts": [shape, color]}]
+    zsession.put(K.utterance, encode(Utterance("sit-000", sentence.text)))
+    zsession.put(K.clusters, encode(PerceptClusters("sit-000", 1, other + [shape, color, action],
+                                                    objects=objects, action=action)))
+
+    def mappings():
+        replies = list(zsession.get(K.mappings, timeout=5.0))
+        return Mappings.from_wire(msgpack.unpackb(replies[0].ok.payload.to_bytes()))
+
+    assert wait_for(lambda: mappings().situations == 1, 30), svc.log()
+    zsession.put(K.feedback, encode(Feedback("sit-000", sentence.tokens[-1], True, object=1)))
+    assert wait_for(lambda: "no object 1 (objects [0, 2])" in svc.log(), 10), svc.log()
+    zsession.put(K.feedback, encode(Feedback("sit-000", sentence.tokens[-1], True, object=2)))
+    assert wait_for(lambda: f"is [{shape!r}, {color!r}]" in svc.log(), 10), svc.log()
+
+
 def test_simulated_tutor_corrects_a_wrong_word_in_every_learner():
     from experiments import paper
     from experiments.tutor import SimulatedTutor
