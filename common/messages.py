@@ -398,18 +398,32 @@ class ActionFeatures(Message):
 
 @dataclass
 class PerceptClusters(Message):
-    """Percept IDs of one situation after a clustering run, and the earlier situations it relabeled."""
+    """Percept IDs of one situation after a clustering run, and the earlier situations it relabeled.
+
+    ``objects`` (optional, contract v2): per object of the situation's ObjectFeatures, in ``index``
+    order, ``{"index": int, "percepts": [str]}``; ``action``: the action percept or None;
+    ``relabeled_objects``: earlier situation -> its new ``objects``. A version-1 message has none
+    of them (``objects`` and ``relabeled_objects`` empty, ``action`` None).
+    """
 
     situation: str
     revision: int
     percepts: list[str]
     relabeled: dict[str, list[str]] = field(default_factory=dict)
+    objects: list[dict] | None = None
+    action: str | None = None
+    relabeled_objects: dict[str, list[dict]] = field(default_factory=dict)
 
     max_bytes: ClassVar[int] = 16 * 1024 * 1024
 
     def to_wire(self) -> dict:
-        return {"situation": self.situation, "revision": int(self.revision), "percepts": list(self.percepts),
-                "relabeled": {k: list(v) for k, v in self.relabeled.items()}}
+        out = {"situation": self.situation, "revision": int(self.revision), "percepts": list(self.percepts),
+               "relabeled": {k: list(v) for k, v in self.relabeled.items()}}
+        if self.objects is not None:
+            out["objects"] = _objects_wire(self.objects)
+            out["action"] = self.action
+            out["relabeled_objects"] = {k: _objects_wire(v) for k, v in self.relabeled_objects.items()}
+        return out
 
     @classmethod
     def from_wire(cls, d: dict) -> PerceptClusters:
@@ -422,8 +436,45 @@ class PerceptClusters(Message):
             if not isinstance(k, str) or not k:
                 raise ContractError("relabeled", "keys must be non-empty situation strings")
             relabeled[k] = _percept_list(v, f"relabeled.{k}")
+        objects = None if d.get("objects") is None else _object_percepts(d["objects"], "objects")
+        action = d.get("action")
+        if action is not None:
+            action = _percept_list([action], "action")[0]
+        raw = d.get("relabeled_objects") or {}
+        if not isinstance(raw, dict):
+            raise ContractError("relabeled_objects", "expected a map situation -> objects list")
+        relabeled_objects = {}
+        for k, v in raw.items():
+            if not isinstance(k, str) or not k:
+                raise ContractError("relabeled_objects", "keys must be non-empty situation strings")
+            relabeled_objects[k] = _object_percepts(v, f"relabeled_objects.{k}")
         return cls(situation=situation, revision=_int(d, "revision", minimum=0),
-                   percepts=_percept_list(_req(d, "percepts"), "percepts"), relabeled=relabeled)
+                   percepts=_percept_list(_req(d, "percepts"), "percepts"), relabeled=relabeled,
+                   objects=objects, action=action, relabeled_objects=relabeled_objects)
+
+
+def _objects_wire(objects: list[dict]) -> list[dict]:
+    return [{"index": int(o["index"]), "percepts": list(o["percepts"])} for o in objects]
+
+
+def _object_percepts(v: Any, name: str) -> list[dict]:
+    """A PerceptClusters ``objects`` list: ``{"index": int >= 0, "percepts": [str]}``, indices rising."""
+    if not isinstance(v, (list, tuple)):
+        raise ContractError(name, "expected a list of {index, percepts}")
+    if len(v) > MAX_PERCEPTS_PER_SITUATION:
+        raise ContractError(name, f"{len(v)} objects; a situation has at most {MAX_PERCEPTS_PER_SITUATION}")
+    out = []
+    for k, o in enumerate(v):
+        where = f"{name}[{k}]"
+        if not isinstance(o, dict):
+            raise ContractError(where, "expected a map {index, percepts}")
+        index = o.get("index")
+        if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+            raise ContractError(f"{where}.index", f"expected an integer >= 0, got {index!r}")
+        if out and index <= out[-1]["index"]:
+            raise ContractError(where, f"index {index} after {out[-1]['index']}: objects go in rising index order")
+        out.append({"index": index, "percepts": _percept_list(_req(o, "percepts"), f"{where}.percepts")})
+    return out
 
 
 @dataclass
@@ -529,13 +580,25 @@ class Mappings(Message):
 
 @dataclass
 class Interpretation(Message):
-    """An instruction grounded word by word: ``grounded[i]`` is ``{"token", "percept", "auxiliary", "confidence"}``."""
+    """An instruction grounded word by word: ``grounded[i]`` is ``{"token", "percept", "auxiliary", "confidence"}``.
+
+    Resolved against a scene (contract v2, ``situation=``): ``referent`` ``{"object": int or None,
+    "confidence": float, "candidates": [{"object": int, "score": float}, ...]}`` and ``action``
+    ``{"percept": str or None, "confidence": float}``; both None otherwise.
+    """
 
     tokens: list[str]
     grounded: list[dict]
+    referent: dict | None = None
+    action: dict | None = None
 
     def to_wire(self) -> dict:
-        return {"tokens": list(self.tokens), "grounded": list(self.grounded)}
+        out = {"tokens": list(self.tokens), "grounded": list(self.grounded)}
+        if self.referent is not None:
+            out["referent"] = self.referent
+        if self.action is not None:
+            out["action"] = self.action
+        return out
 
     @classmethod
     def from_wire(cls, d: dict) -> Interpretation:
@@ -548,7 +611,29 @@ class Interpretation(Message):
                 raise ContractError(f"grounded[{i}]", "expected a map with a 'token' string")
             if g.get("percept") is not None and not isinstance(g["percept"], str):
                 raise ContractError(f"grounded[{i}].percept", "expected a string or null")
-        return cls(tokens=tokens, grounded=grounded)
+        referent = d.get("referent")
+        if referent is not None:
+            if not isinstance(referent, dict):
+                raise ContractError("referent", "expected a map {object, confidence, candidates}")
+            obj = referent.get("object")
+            if obj is not None and (isinstance(obj, bool) or not isinstance(obj, int)):
+                raise ContractError("referent.object", "expected an integer or null")
+            _float(referent, "confidence")
+            candidates = referent.get("candidates", [])
+            if not isinstance(candidates, list):
+                raise ContractError("referent.candidates", "expected a list of {object, score}")
+            for i, c in enumerate(candidates):
+                if not isinstance(c, dict) or isinstance(c.get("object"), bool) or not isinstance(c.get("object"), int):
+                    raise ContractError(f"referent.candidates[{i}]", "expected a map with an integer 'object'")
+                _float(c, "score")
+        action = d.get("action")
+        if action is not None:
+            if not isinstance(action, dict):
+                raise ContractError("action", "expected a map {percept, confidence}")
+            if action.get("percept") is not None and not isinstance(action["percept"], str):
+                raise ContractError("action.percept", "expected a string or null")
+            _float(action, "confidence")
+        return cls(tokens=tokens, grounded=grounded, referent=referent, action=action)
 
 
 def encode(msg: Message) -> bytes:
