@@ -32,13 +32,15 @@ def test_service_turns_joint_chunks_into_action_features(start_service, zsession
     # Shuffled chunks: an end chunk may come first, the chunks numbered before it up to the whole burst later.
     svc = start_service("actions", "--quiet-time", "2.0")
     got: dict[str, ActionFeatures] = {}
+    copies: dict[str, list[bytes]] = {}
     lock = threading.Lock()
 
     def on_feature(sample):
-        msg = decode(ActionFeatures, sample.payload.to_bytes())
+        raw = sample.payload.to_bytes()
+        msg = decode(ActionFeatures, raw)
         with lock:
-            assert msg.situation not in got, f"{msg.situation} published twice"
-            got[msg.situation] = msg
+            got.setdefault(msg.situation, msg)
+            copies.setdefault(msg.situation, []).append(raw)
 
     sub = zsession.declare_subscriber(K.action_features, on_feature)
     rng = np.random.default_rng(42)
@@ -96,10 +98,16 @@ def test_service_turns_joint_chunks_into_action_features(start_service, zsession
     assert got["twice"].n_subactions == want.n_subactions and got["twice"].stamp == tr_twice.t[-1]
     assert "missing-channel" not in got and "mismatched" not in got
 
-    # A repeat of a finished situation publishes nothing new (on_feature asserts no duplicate).
+    # A stream sent again after its features went out gives the very same features again, once per
+    # sending (on its end chunk): they may be what was lost on the way to clustering.
+    assert all(len(set(c)) == 1 for c in copies.values()), "a repeat published other features"
+    before = len(copies["ok-grab"])
     for m in _messages("ok-grab", good["ok-grab"]):
-        zsession.put(K.joints, encode(m))
+        zsession.put(K.joints, encode(m), congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_for(lambda: len(copies["ok-grab"]) == before + 1, timeout=10), svc.log()
     time.sleep(1.0)
+    assert len(copies["ok-grab"]) == before + 1 and len(set(copies["ok-grab"])) == 1
+    assert all(len(set(c)) == 1 for c in copies.values())
     log = svc.log()
     assert "dropped JointSamples" in log and "channels.torso_lift" in log
     assert "missing-channel: no action feature" in log and "wrist_roll" in log

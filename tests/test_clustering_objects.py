@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import dataclasses
 
+import zenoh
+
 from common.keys import Keys
 from common.messages import ActionFeatures, ObjectFeatures, PerceptClusters, decode, encode
 from services.clustering.engine import ClusteringEngine
 from tests.conftest import separated_situations, wait_for
 
 K = Keys()
+BLOCK = zenoh.CongestionControl.BLOCK
 
 
 def _two_object_situations(n: int):
@@ -67,9 +70,12 @@ def test_service_publishes_objects_under_their_indices(start_service, zsession, 
     for sid, objs, vec, _, _ in sits:
         # Indices 3 and 7, sent in the other order: entries go in index order, with their indices.
         numbered = [dataclasses.replace(objs[1], index=7), dataclasses.replace(objs[0], index=3)]
+        # BLOCK: a burst of plain puts is dropped (Zenoh's default) when the loaded machine keeps the
+        # session's send queue full for longer than a millisecond.
         zsession.put(K.object_features, encode(ObjectFeatures(situation=sid, plane=[0.0, 0.0, 1.0, -1.0],
-                                                              objects=numbered)))
-        zsession.put(K.action_features, encode(ActionFeatures(situation=sid, vector=vec, n_subactions=3)))
+                                                              objects=numbered)), congestion_control=BLOCK)
+        zsession.put(K.action_features, encode(ActionFeatures(situation=sid, vector=vec, n_subactions=3)),
+                     congestion_control=BLOCK)
     assert wait_for(lambda: len(got) >= len(sits), 60), svc.log()
     view = {}
     for m in got:

@@ -5,12 +5,17 @@ assembler: it adds the chunk, runs the pipeline on every stream that is complete
 A stream is complete as soon as its end chunk and every chunk numbered before it are in; while an
 incomplete one is open the worker also looks every ``poll_interval`` seconds with no chunk, since it
 then closes by time (its quiet time without chunks, the missing ``seq`` named). A bad chunk or a bad stream is logged with its situation and never stops the service.
+
+A stream sent again after its situation's features went out (a driver not sure it arrived) gives
+the same ActionFeatures again, on its end chunk: the features may be what was lost (a router
+restart between this service and clustering), and only their publisher can send them again.
 """
 
 from __future__ import annotations
 
 import logging
 import time
+from collections import OrderedDict
 
 import zenoh
 
@@ -25,6 +30,9 @@ from services.actions.pipeline import ActionPipeline
 #: Decoded chunks waiting for the worker at most; beyond, a chunk is refused with an error. The
 #: simulator sends one chunk per second of motion, so only a flood comes near it.
 MAX_WAITING_CHUNKS = 10_000
+#: Finished situations whose encoded ActionFeatures are kept to answer a re-sent stream (a few
+#: hundred bytes each).
+REMEMBER_FEATURES = 10_000
 
 
 class ActionsNode:
@@ -47,6 +55,7 @@ class ActionsNode:
         self.assembler, self.pipeline = assembler, pipeline
         self.poll_interval = poll_interval
         self.publisher = declare_publisher(session, keys.action_features)
+        self._sent: OrderedDict[str, bytes] = OrderedDict()   # situation -> its encoded ActionFeatures
         self.worker = Worker("actions-worker", self._add, log, maxsize=MAX_WAITING_CHUNKS, on_idle=self._poll,
                              timeout=lambda: self.poll_interval if self.assembler.pending else None)
         self.subscriber = declare_subscriber(session, keys.joints, self._on_joints)
@@ -75,7 +84,10 @@ class ActionsNode:
         except Exception:  # one bad chunk must not stop the stream's others
             self.log.exception("situation %s: chunk failed", msg.situation)
             return
-        if status != "added":
+        if status == "finished" and msg.end and msg.situation in self._sent:
+            self.publisher.put(self._sent[msg.situation])
+            self.log.info("situation %s: its action sent again; the same features published again", msg.situation)
+        elif status != "added":
             self.log.debug("situation %s: %s chunk seq %d ignored", msg.situation, status, msg.seq)
         self._poll()
 
@@ -96,7 +108,11 @@ class ActionsNode:
             f = result.feature
             msg = ActionFeatures(situation=stream.situation, vector=f.vector, n_subactions=f.n_subactions,
                                  stamp=float(stream.t[-1]))
-            self.publisher.put(encode(msg))
+            payload = encode(msg)
+            self.publisher.put(payload)
+            self._sent[stream.situation] = payload
+            while len(self._sent) > REMEMBER_FEATURES:
+                self._sent.popitem(last=False)
             self.log.info("situation %s: %d subactions (%s), published", stream.situation, f.n_subactions, f.source)
         except (ValueError, KeyError) as exc:
             self.log.error("situation %s: no action feature: %s", stream.situation, exc)
