@@ -1,0 +1,149 @@
+"""Cold frames through real ``python -m services.perception`` processes behind an in-process Zenoh
+router: the time from the put on ``robot/cloud`` to ``features/object`` and the service's CPU time
+per frame, for this tree and a baseline revision side by side (``bench_perception.py
+--service-rounds N --baseline REV``; ``bench_view_overhead.py`` with a viewer attached).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from perception_frames import DATA, REPO
+from common.messages import ObjectFeatures, PointCloud, decode, encode
+from services.perception.pcd import read_pcd
+
+
+#: The reference figures the 20 ms aim was set against: cold frames through the service, and PCL's
+#: tools on the same work (measured on another machine, so printed beside, never compared).
+REFERENCE_SERVICE_MS = 68.0
+REFERENCE_PCL_MS = 1500.0
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of process ``pid`` (every thread) from /proc; None where unreadable."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _code_root(revision: str, into: Path) -> Path:
+    """The repository's tree at git ``revision``, exported into ``into`` (``git archive``)."""
+    into.mkdir(parents=True, exist_ok=True)
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", revision], capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    return into
+
+
+def bench_service(scenes: list[int], rounds: int, roots: dict[str, Path], log_dir: Path,
+                  timeout: float = 60.0, attach=None) -> dict:
+    """Cold frames through real perception service processes, one per code root, side by side.
+
+    An in-process Zenoh router listens on a free loopback port; each root's ``python -m
+    services.perception`` connects to it under its own namespace (its label). Every frame is a
+    new situation (so the service starts it from the pipeline's initial state: a cold frame, as on
+    the robot); its PointCloud is encoded beforehand, and the time from the ``put`` on
+    ``robot/cloud`` to the arrival of its ``features/object`` is measured. The services take turns
+    frame by frame (the order swapped each round) so that both see the same machine load; the
+    first frame of each is a warm-up and not counted. ``attach(endpoint)``, when given, is a
+    context manager held while the services run (another client of the router: a viewer).
+
+    Returns
+    -------
+    figures : dict
+        Per label: ``latency`` (s per frame), ``cpu`` (s of the service process per frame, every
+        thread; empty where /proc is unreadable), ``objects`` (per frame).
+    """
+    import socket
+    import threading
+
+    import zenoh
+
+    from common.delivery import declare_publisher
+    from common.keys import Keys
+    from common.zenoh_config import build_config
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+    clouds = {s: read_pcd(DATA / f"learn{s}.pcd") for s in scenes}
+    out = {label: {"latency": [], "cpu": [], "objects": []} for label in roots}
+    procs, logs = {}, {}
+    with zenoh.open(build_config("router", listen=[endpoint])), \
+            zenoh.open(build_config("client", connect=[endpoint])) as session, \
+            (attach(endpoint) if attach else contextlib.nullcontext()):
+        arrived: dict[str, tuple[float, int]] = {}
+        done = threading.Condition()
+
+        def on_features(sample):
+            t = time.perf_counter()
+            msg = decode(ObjectFeatures, sample.payload.to_bytes())
+            with done:
+                arrived[msg.situation] = (t, len(msg.objects))
+                done.notify_all()
+
+        subscribers, publishers = [], {}
+        try:
+            for label, root in roots.items():
+                keys = Keys(label)
+                subscribers.append(session.declare_subscriber(keys.object_features, on_features))
+                publishers[label] = declare_publisher(session, keys.cloud, cache=1)
+                logs[label] = open(log_dir / f"perception-{label}.log", "wb")
+                env = dict(os.environ, PYTHONPATH=str(root), PYTHONUNBUFFERED="1")
+                procs[label] = subprocess.Popen(
+                    [sys.executable, "-m", "services.perception", "--connect", endpoint, "--namespace", label],
+                    cwd=root, env=env, stdout=logs[label], stderr=subprocess.STDOUT)
+            for label in roots:
+                token = Keys(label).service("perception")
+                deadline = time.monotonic() + timeout
+                while not any(True for _ in session.liveliness().get(token, timeout=1.0)):
+                    if procs[label].poll() is not None or time.monotonic() > deadline:
+                        raise RuntimeError(f"perception service {label!r} did not start; see {log_dir}")
+            labels = list(roots)
+            # Each service's first frame (imports and caches warming up) is not counted.
+            frames = [(-1, scenes[0])] + [(r, s) for r in range(rounds) for s in scenes]
+            for k, (r, s) in enumerate(frames):
+                for label in (labels if k % 2 == 0 else labels[::-1]):
+                    cloud = clouds[s]
+                    situation = f"bench-{label}-{r}-{s}"
+                    payload = encode(PointCloud(situation=situation, points=cloud.points, width=cloud.width,
+                                                height=cloud.height, colors=cloud.colors, stamp=time.time(),
+                                                viewpoint=[float(x) for x in cloud.origin]))
+                    cpu0 = _cpu_seconds(procs[label].pid)
+                    t0 = time.perf_counter()
+                    publishers[label].put(payload)
+                    with done:
+                        if not done.wait_for(lambda: situation in arrived, timeout):
+                            raise RuntimeError(f"no features/object for {situation} within {timeout} s")
+                        t1, n_objects = arrived.pop(situation)
+                    cpu1 = _cpu_seconds(procs[label].pid)
+                    if r < 0:
+                        continue
+                    out[label]["latency"].append(t1 - t0)
+                    out[label]["objects"].append(n_objects)
+                    if cpu0 is not None and cpu1 is not None:
+                        out[label]["cpu"].append(cpu1 - cpu0)
+        finally:
+            for sub in subscribers:
+                sub.undeclare()
+            for pub in publishers.values():
+                pub.undeclare()
+            for proc in procs.values():
+                proc.terminate()
+            for proc in procs.values():
+                try:
+                    proc.wait(15)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(10)
+            for log in logs.values():
+                log.close()
+    return out
+
+
