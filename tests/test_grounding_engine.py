@@ -319,3 +319,44 @@ def test_a_view_is_a_snapshot_that_later_learning_leaves_alone():
     assert learner.view() is not view
     assert {t: view.interpret(text=t) for t in texts} == then and view.mappings == mappings
     assert learner.interpret(text=texts[0]) != then[texts[0]] or learner.mappings() != mappings
+
+
+def test_a_relabel_of_a_large_share_realigns_every_situation(monkeypatch):
+    """Few relabeled situations: only they are re-aligned before the next is learned; at least
+    ``realign_all_share`` of the learned ones (a reorganisation of the percepts): all of them."""
+    situations = list(V.scenario(1))[:41]
+    learner = CrossSituationalLearner(realign_passes=2, realign_all_share=0.1)
+    for i, (combo, sentence) in enumerate(situations[:40]):
+        learner.partial_fit(f"s{i}", V.perfect_percepts(combo), text=sentence.text)
+    strategy = learner._strategy
+    reshared: list[str] = []
+    names = {id(r): n for n, r in learner._situations.items()}
+    original = strategy._reshare
+    monkeypatch.setattr(strategy, "_reshare", lambda record, new: (reshared.append(names[id(record)]),
+                                                                   original(record, new)))
+
+    def relabel_then_learn(relabeled: list[int], step: int) -> list[str]:
+        reshared.clear()
+        for i in relabeled:
+            percepts = V.perfect_percepts(situations[i][0])
+            assert learner.relabel(f"s{i}", [p.replace("shape:", "shape:9") for p in percepts])
+        combo, sentence = situations[40]
+        learner.partial_fit(f"n{step}", V.perfect_percepts(combo), text=sentence.text)
+        names.update({id(r): n for n, r in learner._situations.items()})
+        return reshared
+
+    few = relabel_then_learn([3, 7, 11], 0)   # 3 of 40: below a tenth
+    assert sorted(few) == sorted(["s3", "s7", "s11"] * 3)   # the relabel itself, then two passes
+    many = relabel_then_learn(list(range(20, 25)), 1)   # 5 of 41: at least a tenth
+    assert sorted(set(many)) == sorted(learner._situations.keys() - {"n1"})
+    assert len(many) == 5 + 2 * 41
+
+
+def test_state_without_the_whole_store_realignment_continues_without_it():
+    learner = CrossSituationalLearner()
+    for i, (combo, sentence) in enumerate(list(V.scenario(0))[:30]):
+        learner.partial_fit(f"s{i}", V.perfect_percepts(combo), text=sentence.text)
+    state = learner.get_state()
+    del state["params"]["realign_all_share"]
+    assert CrossSituationalLearner.from_state(state).params["realign_all_share"] == float("inf")
+    assert CrossSituationalLearner.from_state(learner.get_state()).params["realign_all_share"] == 0.1

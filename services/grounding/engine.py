@@ -78,6 +78,7 @@ DEFAULTS: dict[str, dict] = {
         "max_candidates": 4,
         "null_word": 1.0,
         "realign_passes": 3,
+        "realign_all_share": 0.1,
         "one_shot_max": 2,
         "sense_min_count": 2,
     },
@@ -130,6 +131,13 @@ class CrossSituationalLearner:
         new percept a meaning. Measured on the simulator's 10 orderings (docs/grounding.md): one
         ordering whose early action clusters were merged for 60 situations ended with three
         lift-up synonyms judged non-referential without it. 0 disables it.
+    realign_all_share : float, default 0.1
+        Refined mode: when the situations relabeled since the last one learned are at least this
+        share of all learned situations, every learned situation is re-aligned, not only those
+        (a reorganisation of the percepts; the others were aligned against the percepts it
+        replaced). Measured on scenario seed 112 (docs/grounding.md): one ordering of ten, after a
+        relabel of 46 of 62 situations, ended with the three toy-car synonyms judged
+        non-referential without it (42 of 45; 45 with it). Above 1 disables it.
     one_shot_max : int, default 2
         Refined mode: a word heard at most this many times is grounded by mutual exclusivity
         (:mod:`services.grounding.one_shot`) instead of by its evidence: in the percept its

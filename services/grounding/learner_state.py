@@ -85,4 +85,6 @@ def params_of(state: dict) -> tuple[str, dict]:
     params = dict(state["params"])
     if version == 2:  # learned before the null word existed: continue without it
         params["null_word"] = 0.0
+    # Learned before the whole-store re-alignment existed: continue as it learned.
+    params.setdefault("realign_all_share", float("inf"))
     return state["mode"], params

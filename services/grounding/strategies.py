@@ -193,7 +193,14 @@ class RefinedStrategy(Strategy):
             self.stale[name] = None
 
     def before_learning(self, situations: dict[str, SituationRecord]) -> bool:
-        """Re-align the situations relabeled since the last situation learned.
+        """Re-align the situations relabeled since the last situation learned; every situation
+        when they are at least ``realign_all_share`` of those learned.
+
+        A relabel that large is a reorganisation of the percepts (a cluster split or merged
+        across much of what was learned), and the situations it left alone were aligned against
+        the percepts it replaced: a word heard in them keeps evidence on percepts that now mean
+        something else, and can end up judged non-referential. Re-aligning them all costs at most
+        ``realign_passes / realign_all_share`` re-shares per relabeled situation.
 
         Runs before a situation is learned only -- never from a query -- so that the state
         depends on the sequence of situations and relabels alone (a restart replaying the same
@@ -202,6 +209,8 @@ class RefinedStrategy(Strategy):
         if not self.stale:
             return False
         names = list(self.stale)
+        if len(names) >= float(self.params["realign_all_share"]) * len(situations):
+            names = list(situations)
         self.stale.clear()
         for _ in range(int(self.params["realign_passes"])):
             for name in names:
