@@ -95,7 +95,7 @@ def plot_words(summary: dict, path: Path, split: str = "60/40") -> None:
     ax1.legend(fontsize=8, loc="lower right")
     occ = summary["word_occurrences"]
     learned = summary["proposed"][split]["learn_occurrences_per_word_mean"]
-    ax2.bar(x - 0.2, [occ[w] for w in words], 0.4, color="gray", label="in all 125 situations")
+    ax2.bar(x - 0.2, [occ[w] for w in words], 0.4, color="gray", label=f"in all {summary['situations']} situations")
     ax2.bar(x + 0.2, [learned.get(w, 0) for w in words], 0.4, color="tab:purple",
             label=f"in the learned situations ({split}, mean)")
     ax2.set_ylabel("occurrences")
@@ -194,7 +194,7 @@ def markdown(summary: dict) -> str:
             acc = summary[k][split]["accuracy"]
             lines.append(f"| {LABELS[k]} | {split} | " + " | ".join(_pct(acc[a]) for a in ACCURACY_KEYS) + " |")
     if "clusters" in summary:
-        lines += ["", "## Percept clusters (proposed, after all 125 situations)", "",
+        lines += ["", f"## Percept clusters (proposed, after all {summary['situations']} situations)", "",
                   "| modality | adjusted Rand index (mean ± sd) | clusters (mean) | noise points (mean) |",
                   "| --- | --- | --- | --- |"]
         for m, c in summary["clusters"].items():
