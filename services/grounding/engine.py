@@ -59,7 +59,7 @@ import numpy as np
 from services.grounding import learner_state
 from services.grounding.counts import CooccurrenceCounts
 from services.grounding.lexicon import LexiconView
-from services.grounding.one_shot import ground_rare
+from services.grounding.one_shot import RareWords
 from services.grounding.senses import SenseCache
 from services.grounding.records import Grounding, SituationRecord
 from services.grounding.strategies import STRATEGIES
@@ -162,6 +162,7 @@ class CrossSituationalLearner:
         # unit -> the situations it was heard in (refined mode: one-shot words and senses)
         self._heard_in: dict[int, list[SituationRecord]] = {}
         self._senses = SenseCache()
+        self._rare = RareWords()
         # (unit, percept) -> [confirmed, WP of the pair when the tutor spoke], in arrival order
         self._feedback: dict[tuple[int, int], list] = {}
         self._n_situations = 0
@@ -257,6 +258,7 @@ class CrossSituationalLearner:
         self._strategy.relabel(str(situation), record, new)
         self._strategy.touch(present)
         self._senses.dirty.update(present)
+        self._rare.heard.update(present)
         self._grounding = None
         return True
 
@@ -267,6 +269,7 @@ class CrossSituationalLearner:
         for u in present:
             self._heard_in.setdefault(u, []).append(record)
         self._senses.dirty.update(present)
+        self._rare.heard.update(present)
 
     def _one_shot_max(self) -> int:
         return int(self.params["one_shot_max"]) if self.mode == "refined" else 0
@@ -350,8 +353,8 @@ class CrossSituationalLearner:
         w2p, rounds, p2w = self._strategy.select(content & ~rare, rejected)
         confidence: dict[int, float] = {}
         if rare.any():
-            w2p, confidence = ground_rare(np.flatnonzero(rare).tolist(), self._heard_in,
-                                          self._strategy.fresh_shares, len(c.percepts), w2p)
+            w2p, confidence = self._rare.ground(np.flatnonzero(rare).tolist(), self._heard_in,
+                                                self._strategy, len(c.percepts), w2p)
             for u, p in rejected:
                 if w2p[u] == p:
                     w2p[u] = -1

@@ -15,6 +15,14 @@ made this way is undone as soon as a later hearing, or a change in what the othe
 disagrees with it: it is recomputed from the situations and the current evidence every time, a
 pure function of the learner's state.
 
+:func:`ground_rare` is that function, read from scratch; :class:`RareWords` gives the same result,
+bit for bit, at every grounding while reading again only what can have changed. The share a rare
+word gets of a percept of one of its situations is ``q0 / (base(p) + others(p))``: ``base`` is
+``q0`` plus the null word's pull, which every situation learned moves, so it is recomputed for
+every pair each time, in one vectorized pass; ``others``, the pull of the situation's other words,
+moves only with their evidence, their auxiliary status, the phrases, the number of percepts or the
+situation's percepts, and is kept per word and situation until one of those changes.
+
 docs/grounding.md gives the figures.
 """
 
@@ -70,3 +78,132 @@ def ground_rare(rare: Sequence[int], heard_in: Mapping[int, Sequence],
         out[u] = best
         confidence[u] = float(top / len(records))
     return out, confidence
+
+
+class RareWords:
+    """:func:`ground_rare` kept up to date between groundings (module docstring).
+
+    The pull of a situation's other words (:meth:`RefinedStrategy.others_pull`) is kept per rare
+    word and situation; it is read again for a word heard or relabeled since (``heard``), for the
+    words whose situations hold a word whose evidence moved (the strategy's ``moved``) or whose
+    auxiliary status flipped, and for every word when the phrases or the number of percepts
+    changed.
+
+    Attributes
+    ----------
+    heard : set of int
+        Units heard, or whose situations were relabeled, since the last grounding.
+    """
+
+    def __init__(self):
+        # rare unit -> per situation heard in, (its percepts, int (k,); the others' pull, float (k,) or None)
+        self._entries: dict[int, list[tuple[np.ndarray, np.ndarray | None]]] = {}
+        self._reads: dict[int, set[int]] = {}  # rare unit -> the other heads its entries read
+        self._readers: dict[int, set[int]] = {}  # head -> the rare units that read it
+        self._phrase_heads: dict | None = None  # the head_of the entries were read with
+        self._n_percepts = -1
+        self._aux = np.zeros(0, dtype=bool)
+        self.heard: set[int] = set()
+
+    def ground(self, rare: Sequence[int], heard_in: Mapping[int, Sequence], strategy, n_percepts: int,
+               w2p: np.ndarray) -> tuple[np.ndarray, dict[int, float]]:
+        """:func:`ground_rare` with ``shares = strategy.fresh_shares``, from the kept pulls.
+
+        Parameters
+        ----------
+        rare, heard_in, n_percepts, w2p
+            As :func:`ground_rare`.
+        strategy : RefinedStrategy
+            Read through ``fresh_context``, ``others_pull``, ``fresh_base`` and ``moved`` (emptied).
+
+        Returns
+        -------
+        w2p, confidence
+            As :func:`ground_rare`.
+        """
+        context = strategy.fresh_context()
+        head_of, aux, q0 = context
+        moved = set(strategy.moved)
+        strategy.moved.clear()
+        stale = set(self.heard)
+        self.heard.clear()
+        phrases_same = self._phrase_heads is head_of or self._phrase_heads == head_of
+        if not phrases_same or n_percepts != self._n_percepts:
+            self._entries.clear()
+            self._reads.clear()
+            self._readers.clear()
+        else:
+            n = min(len(self._aux), len(aux))
+            moved.update(np.flatnonzero(self._aux[:n] != aux[:n]).tolist())
+        self._phrase_heads, self._n_percepts, self._aux = head_of, n_percepts, aux
+        rare = [int(u) for u in rare]
+        keep = set(rare)
+        for u in [u for u in self._entries if u not in keep]:
+            self._forget(u)
+        for h in moved:
+            stale.update(self._readers.get(h, ()))
+        for u in rare:
+            if u in stale or u not in self._entries:
+                self._read(u, heard_in.get(u, ()), strategy, context)
+        return self._assemble(rare, heard_in, strategy, q0, n_percepts, w2p)
+
+    def _forget(self, u: int) -> None:
+        self._entries.pop(u, None)
+        for h in self._reads.pop(u, ()):
+            readers = self._readers.get(h)
+            if readers is not None:
+                readers.discard(u)
+                if not readers:
+                    del self._readers[h]
+
+    def _read(self, u: int, records: Sequence, strategy, context) -> None:
+        self._forget(u)
+        entries, reads = [], set()
+        for record in records:
+            p, others, heads = strategy.others_pull(u, record, context)
+            entries.append((p, others))
+            reads.update(heads)
+        self._entries[u] = entries
+        self._reads[u] = reads
+        for h in reads:
+            self._readers.setdefault(h, set()).add(u)
+
+    def _assemble(self, rare: list[int], heard_in: Mapping[int, Sequence], strategy, q0: float,
+                  n_percepts: int, w2p: np.ndarray) -> tuple[np.ndarray, dict[int, float]]:
+        """The shares from the kept pulls and the null word of now, summed per word and percept in
+        the order :func:`ground_rare` sums them, and its choice."""
+        out = np.asarray(w2p).copy()
+        confidence: dict[int, float] = {}
+        if not rare:
+            return out, confidence
+        out[rare] = -1
+        slots, ps, pulls = [], [], []
+        for i, u in enumerate(rare):
+            for p, others in self._entries[u]:
+                if len(p):
+                    slots.append(np.full(len(p), i, dtype=np.int64))
+                    ps.append(p)
+                    pulls.append(np.zeros(len(p)) if others is None else others)
+        if not ps:
+            return out, confidence
+        slot, p = np.concatenate(slots), np.concatenate(ps)
+        # others None: base + 0.0 is base exactly
+        shares = q0 / (strategy.fresh_base(p) + np.concatenate(pulls))
+        keys, at = np.unique(slot * n_percepts + p, return_inverse=True)
+        total = np.zeros(len(keys))
+        np.add.at(total, at.ravel(), shares)  # in flat order: situations summed as ground_rare does
+        group = keys // n_percepts
+        starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])
+        top = np.maximum.reduceat(total, starts)
+        sizes = np.diff(np.r_[starts, len(keys)])
+        is_top = total == np.repeat(top, sizes)
+        level = np.add.reduceat(is_top.astype(np.int64), starts) > 1
+        chosen = (top > 0) & ~level
+        first = np.flatnonzero(is_top & np.repeat(chosen, sizes))  # the one top pair of each chosen word
+        hearings = np.array([len(heard_in.get(rare[g], ())) for g in group[starts[chosen]]], dtype=np.int64)
+        conf = top[chosen] / hearings
+        for g, key, f in zip(group[first].tolist(), keys[first].tolist(), conf.tolist()):
+            u = rare[g]
+            out[u] = key % n_percepts
+            confidence[u] = f
+        return out, confidence

@@ -18,6 +18,8 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Sequence
 
+import numpy as np
+
 
 def further_sense(hearings: Sequence[Sequence[int]], first: int, min_count: int) -> tuple[int, bool]:
     """The percept of a word's further sense, -1 when it has none.
@@ -58,6 +60,10 @@ class SenseCache:
     """The further sense of every word, recomputed only for the words whose hearings or first
     sense changed since.
 
+    A call reads the words to recompute from arrays (the first sense each was computed with) and
+    the words heard since, and walks only the few words that have a further sense, so that its cost
+    does not grow with the vocabulary.
+
     Attributes
     ----------
     dirty : set of int
@@ -65,26 +71,44 @@ class SenseCache:
     """
 
     def __init__(self):
-        self._cache: dict[int, tuple[int, tuple[int, bool]]] = {}  # word -> (first sense, further_sense)
+        self._first = np.full(16, -2, dtype=np.int64)  # word -> the first sense its entry was computed with; -2: none
+        self._found: dict[int, tuple[int, bool]] = {}  # word -> further_sense, for the words with a percept
         self.dirty: set[int] = set()
 
     def senses(self, words: Sequence[int], w2p, heard_in, min_count: int) -> tuple[dict[int, list[int]], dict[int, int]]:
         """Word -> its further senses, for the ``words`` that have any; and word -> the percept
         that replaces its first sense, for those whose further sense was in view at every
-        hearing (:func:`further_sense`)."""
+        hearing (:func:`further_sense`).
+
+        A word heard while it is not among ``words`` keeps the entry it had.
+        """
+        words = np.asarray(words, dtype=np.int64)
+        w2p = np.asarray(w2p)
+        n = int(words.max()) + 1 if len(words) else 0
+        if n > len(self._first):
+            self._first = np.concatenate([self._first, np.full(max(n, 2 * len(self._first)) - len(self._first), -2)])
+        first = w2p[words].astype(np.int64)
+        stale = first != self._first[words]
+        if self.dirty:
+            stale |= np.isin(words, np.fromiter(self.dirty, dtype=np.int64, count=len(self.dirty)))
+        for u, f in zip(words[stale].tolist(), first[stale].tolist()):
+            self._first[u] = f
+            hit = further_sense([r.percepts for r in heard_in.get(u, ())], f, min_count)
+            if hit[0] >= 0:
+                self._found[u] = hit
+            else:
+                self._found.pop(u, None)
+        self.dirty.clear()
         out: dict[int, list[int]] = {}
         replaced: dict[int, int] = {}
-        for u in words:
-            u = int(u)
-            first = int(w2p[u])
-            hit = self._cache.get(u)
-            if hit is None or hit[0] != first or u in self.dirty:
-                hit = (first, further_sense([r.percepts for r in heard_in.get(u, ())], first, min_count))
-                self._cache[u] = hit
-            percept, replaces = hit[1]
+        member = np.zeros(max(n, 1), dtype=bool)
+        member[words] = True
+        for u in sorted(self._found):
+            if u >= n or not member[u]:
+                continue
+            percept, replaces = self._found[u]
             if replaces:
                 replaced[u] = percept
-            elif percept >= 0:
+            else:
                 out[u] = [percept]
-        self.dirty.clear()
         return out, replaced

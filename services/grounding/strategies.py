@@ -148,6 +148,9 @@ class RefinedStrategy(Strategy):
         Each row's total, accumulated in arrival order (a re-summation differs in the last bits).
     ev_null : ndarray of float, shape (percept_capacity,)
         The null word's evidence per percept; ``ev_null_total`` its total.
+    moved : set of int
+        Units whose row of ``ev`` changed since a reader last emptied it (the one-shot words'
+        cache, :class:`services.grounding.one_shot.RareWords`, reads and empties it).
     """
 
     def __init__(self, counts: CooccurrenceCounts, params: dict):
@@ -162,6 +165,7 @@ class RefinedStrategy(Strategy):
         self._cand_p = np.full((16, k), -1, dtype=np.int64)
         self._cand_s = np.zeros((16, k))
         self._dirty: set[int] = set()
+        self.moved: set[int] = set()
 
     def reserve(self) -> None:
         n, m = self.counts.unit_capacity, self.counts.percept_capacity
@@ -252,6 +256,7 @@ class RefinedStrategy(Strategy):
             units = h.astype(np.int64)
         self.ev[np.ix_(units, p)] += a
         self.ev_row[units] += a.sum(axis=1)
+        self.moved.update(units.tolist())
         return Contribution(units, a, an)
 
     def fresh_shares(self, unit: int, record: SituationRecord) -> tuple[np.ndarray, np.ndarray]:
@@ -264,28 +269,69 @@ class RefinedStrategy(Strategy):
         percepts : ndarray of int, shape (k,)
         shares : ndarray of float, shape (k,)
         """
-        p = np.asarray(record.percepts, dtype=np.int64)
+        context = self.fresh_context()
+        p, others, _ = self.others_pull(unit, record, context)
         if not len(p):
             return p, np.zeros(0)
+        z = self.fresh_base(p)
+        if others is not None:
+            z = z + others
+        return p, context[2] / z
+
+    def fresh_context(self) -> tuple[dict[int, int], np.ndarray, float]:
+        """What :meth:`others_pull` reads besides the evidence: the phrase heads (member ->
+        head), the auxiliary mask, bool (n_units,), and ``q0``, the ``q(p|w)`` of a word with no
+        evidence (``1 / beta``)."""
         c = self.counts
         _, head_of = c.phrases.chains()
-        aux = c.auxiliary_mask(self.params["aux_factor"])
+        return head_of, c.auxiliary_mask(self.params["aux_factor"]), 1.0 / max(len(c.percepts), 1)
+
+    def others_pull(self, unit: int, record: SituationRecord, context) -> tuple[np.ndarray, np.ndarray | None, list[int]]:
+        """The part of :meth:`fresh_shares` that the other words of the situation make: for each
+        of its percepts, ``sum q(p|w')`` over its other non-auxiliary words.
+
+        It reads the evidence rows of those words, their auxiliary status and the phrase heads
+        (``context``, :meth:`fresh_context`) and the number of percepts, and nothing of the null
+        word.
+
+        Returns
+        -------
+        percepts : ndarray of int, shape (k,)
+        others : ndarray of float, shape (k,), or None
+            None when the situation has no other non-auxiliary word (or no percept).
+        heads : list of int
+            Every other phrase head of the situation, auxiliary or not (what the sum depends on).
+        """
+        p = np.asarray(record.percepts, dtype=np.int64)
+        head_of, aux, _ = context
         head = head_of.get(unit, unit)
-        others = [u for u in dict.fromkeys(head_of.get(v, v) for v in record.raw) if u != head and not aux[u]]
+        heads = [u for u in dict.fromkeys(head_of.get(v, v) for v in record.raw) if u != head]
+        if not len(p):
+            return p, None, heads
+        others = [u for u in heads if not aux[u]]
+        if not others:
+            return p, None, heads
+        c = self.counts
+        lam = float(self.params["smoothing"])
+        beta = max(len(c.percepts), 1)
+        h = np.asarray(others)
+        return p, ((self.ev[np.ix_(h, p)] + lam) / (self.ev_row[h, None] + beta * lam)).sum(axis=0), heads
+
+    def fresh_base(self, p: np.ndarray) -> np.ndarray:
+        """The rest of the denominator of :meth:`fresh_shares` for percepts ``p`` (int (k,)):
+        ``q0`` plus the null word's pull, which changes with every situation learned."""
+        c = self.counts
         lam = float(self.params["smoothing"])
         beta = max(len(c.percepts), 1)
         q0 = 1.0 / beta  # (0 + lam) / (0 + beta * lam): a word with no evidence
-        z = q0 + float(self.params["null_word"]) * (self.ev_null[p] + lam) / (self.ev_null_total + beta * lam)
-        if others:
-            h = np.asarray(others)
-            z = z + ((self.ev[np.ix_(h, p)] + lam) / (self.ev_row[h, None] + beta * lam)).sum(axis=0)
-        return p, q0 / z
+        return q0 + float(self.params["null_word"]) * (self.ev_null[p] + lam) / (self.ev_null_total + beta * lam)
 
     def _remove_evidence(self, pids: list[int], contribution: Contribution | None) -> None:
         if contribution is None:
             return
         self.ev[np.ix_(contribution.units, np.asarray(pids))] -= contribution.weights
         self.ev_row[contribution.units] -= contribution.weights.sum(axis=1)
+        self.moved.update(contribution.units.tolist())
         self.ev_null[np.asarray(pids)] -= contribution.null
         self.ev_null_total -= float(contribution.null.sum())
 
@@ -378,6 +424,7 @@ class RefinedStrategy(Strategy):
             self.ev_null[:npc] = state["ev_null"]
             self.ev_null_total = float(state["ev_null_total"])
         self._dirty = set(range(nw))
+        self.moved = set(range(nw))
 
 
 def _not_rejected(words: np.ndarray, percepts: np.ndarray, rejected: set) -> np.ndarray:
