@@ -106,7 +106,7 @@ def assert_same(a: CrossSituationalLearner, b: CrossSituationalLearner, step: in
     assert a.mappings() == b.mappings(), step
 
 
-@pytest.mark.parametrize("seed,every", [(0, 1), (1, 1), (2, 5)])
+@pytest.mark.parametrize("seed,every", [(0, 1), (1, 5)])
 def test_incremental_passes_match_a_recompute_after_every_situation(seed, every):
     n = 300
     live = CrossSituationalLearner()

@@ -96,8 +96,9 @@ class RareWords:
     """
 
     def __init__(self):
-        # rare unit -> per situation heard in, (its percepts, int (k,); the others' pull, float (k,) or None)
-        self._entries: dict[int, list[tuple[np.ndarray, np.ndarray | None]]] = {}
+        # rare unit -> (the percepts of its situations, int (k,), one after the other; the others'
+        # pull on each, float (k,), 0 where a situation has no other word; its hearings)
+        self._entries: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}
         self._reads: dict[int, set[int]] = {}  # rare unit -> the other heads its entries read
         self._readers: dict[int, set[int]] = {}  # head -> the rare units that read it
         self._phrase_heads: dict | None = None  # the head_of the entries were read with
@@ -145,7 +146,7 @@ class RareWords:
         for u in rare:
             if u in stale or u not in self._entries:
                 self._read(u, heard_in.get(u, ()), strategy, context)
-        return self._assemble(rare, heard_in, strategy, q0, n_percepts, w2p)
+        return self._assemble(rare, strategy, q0, n_percepts, w2p)
 
     def _forget(self, u: int) -> None:
         self._entries.pop(u, None)
@@ -158,18 +159,20 @@ class RareWords:
 
     def _read(self, u: int, records: Sequence, strategy, context) -> None:
         self._forget(u)
-        entries, reads = [], set()
+        ps, pulls, reads = [], [], set()
         for record in records:
             p, others, heads = strategy.others_pull(u, record, context)
-            entries.append((p, others))
+            ps.append(p)
+            # no other word: base + 0.0 is base exactly, as ground_rare computes it
+            pulls.append(np.zeros(len(p)) if others is None else others)
             reads.update(heads)
-        self._entries[u] = entries
+        self._entries[u] = (np.concatenate(ps) if ps else np.zeros(0, dtype=np.int64),
+                            np.concatenate(pulls) if pulls else np.zeros(0), len(records))
         self._reads[u] = reads
         for h in reads:
             self._readers.setdefault(h, set()).add(u)
 
-    def _assemble(self, rare: list[int], heard_in: Mapping[int, Sequence], strategy, q0: float,
-                  n_percepts: int, w2p: np.ndarray) -> tuple[np.ndarray, dict[int, float]]:
+    def _assemble(self, rare: list[int], strategy, q0: float, n_percepts: int, w2p: np.ndarray) -> tuple[np.ndarray, dict[int, float]]:
         """The shares from the kept pulls and the null word of now, summed per word and percept in
         the order :func:`ground_rare` sums them, and its choice."""
         out = np.asarray(w2p).copy()
@@ -177,31 +180,26 @@ class RareWords:
         if not rare:
             return out, confidence
         out[rare] = -1
-        slots, ps, pulls = [], [], []
-        for i, u in enumerate(rare):
-            for p, others in self._entries[u]:
-                if len(p):
-                    slots.append(np.full(len(p), i, dtype=np.int64))
-                    ps.append(p)
-                    pulls.append(np.zeros(len(p)) if others is None else others)
-        if not ps:
+        entries = [self._entries[u] for u in rare]
+        sizes = np.fromiter((len(e[0]) for e in entries), dtype=np.int64, count=len(entries))
+        if not sizes.any():
             return out, confidence
-        slot, p = np.concatenate(slots), np.concatenate(ps)
-        # others None: base + 0.0 is base exactly
-        shares = q0 / (strategy.fresh_base(p) + np.concatenate(pulls))
+        hearings = np.fromiter((e[2] for e in entries), dtype=np.int64, count=len(entries))
+        slot = np.repeat(np.arange(len(rare)), sizes)
+        p = np.concatenate([e[0] for e in entries])
+        shares = q0 / (strategy.fresh_base(p) + np.concatenate([e[1] for e in entries]))
         keys, at = np.unique(slot * n_percepts + p, return_inverse=True)
         total = np.zeros(len(keys))
         np.add.at(total, at.ravel(), shares)  # in flat order: situations summed as ground_rare does
         group = keys // n_percepts
         starts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]])
         top = np.maximum.reduceat(total, starts)
-        sizes = np.diff(np.r_[starts, len(keys)])
-        is_top = total == np.repeat(top, sizes)
+        runs = np.diff(np.r_[starts, len(keys)])
+        is_top = total == np.repeat(top, runs)
         level = np.add.reduceat(is_top.astype(np.int64), starts) > 1
         chosen = (top > 0) & ~level
-        first = np.flatnonzero(is_top & np.repeat(chosen, sizes))  # the one top pair of each chosen word
-        hearings = np.array([len(heard_in.get(rare[g], ())) for g in group[starts[chosen]]], dtype=np.int64)
-        conf = top[chosen] / hearings
+        first = np.flatnonzero(is_top & np.repeat(chosen, runs))  # the one top pair of each chosen word
+        conf = top[chosen] / hearings[group[starts[chosen]]]
         for g, key, f in zip(group[first].tolist(), keys[first].tolist(), conf.tolist()):
             u = rare[g]
             out[u] = key % n_percepts

@@ -90,7 +90,9 @@ class SenseCache:
         first = w2p[words].astype(np.int64)
         stale = first != self._first[words]
         if self.dirty:
-            stale |= np.isin(words, np.fromiter(self.dirty, dtype=np.int64, count=len(self.dirty)))
+            heard = np.zeros(max(n, 1), dtype=bool)
+            heard[[u for u in self.dirty if u < n]] = True
+            stale |= heard[words]
         for u, f in zip(words[stale].tolist(), first[stale].tolist()):
             self._first[u] = f
             hit = further_sense([r.percepts for r in heard_in.get(u, ())], f, min_count)
