@@ -106,11 +106,12 @@ def assert_same(a: CrossSituationalLearner, b: CrossSituationalLearner, step: in
     assert a.mappings() == b.mappings(), step
 
 
-@pytest.mark.parametrize("seed,every", [(0, 1), (1, 5)])
-def test_incremental_passes_match_a_recompute_after_every_situation(seed, every):
+# (2, 3, 0.0): every relabel re-aligns the whole store (realign_all_share), which moves every word's evidence
+@pytest.mark.parametrize("seed,every,share", [(0, 1, 0.1), (1, 5, 0.1), (2, 3, 0.0)])
+def test_incremental_passes_match_a_recompute_after_every_situation(seed, every, share):
     n = 300
-    live = CrossSituationalLearner()
-    reference = from_scratch(CrossSituationalLearner())
+    live = CrossSituationalLearner(realign_all_share=share)
+    reference = from_scratch(CrossSituationalLearner(realign_all_share=share))
     restored = None
     sits = list(stream(seed, n))
     one_shots = senses = 0
