@@ -1,19 +1,28 @@
-"""What an attached ``groundling view`` costs the stack: perception and clustering through their
-services, with no view and with ``groundling view --save`` connected to the same router.
+"""What an attached ``groundling view`` costs the stack: the CPU time the perception and
+clustering service processes spend per situation, with no view and with ``groundling view
+--save`` connected to the same router (as a separate process, as a user runs it).
 
-    .venv/bin/python benchmarks/bench_view_overhead.py [--blocks 2] [--scenes 0 4 8 ...]
-        [--rounds 2] [--situations 2000] [--rate 100] [--no-segments]
+    .venv/bin/python benchmarks/bench_view_overhead.py [--blocks 4] [--conditions off view raw]
+        [--scenes 0 4 8 ...] [--rounds 1] [--situations 1000] [--rate 50] [--window 100]
+
+Conditions: ``off`` no view; ``view`` ``groundling view --save FILE`` (it segments each cloud in
+its own process); ``raw`` the same with ``--no-segments``. Each block runs every condition once,
+the order rotated block by block (off view raw, view raw off, ...), so that all conditions see
+about the same machine load.
 
 Perception: ``benchmarks/bench_perception.py``'s through-the-service run (:func:`bench_service`:
 cold mOSD frames put on ``robot/cloud`` to their ``features/object``, one fresh service per
-block). Clustering: ``benchmarks/bench_clustering_service.py``'s steady-rate run (:func:`run`:
-``features/*`` put at ``--rate`` per second to their ``percepts/clusters``). Each runs
-``--blocks`` times without the view and with it, in turns (off, on, off, on, ...), so both
-conditions see about the same machine load; the view is a separate process
-(``python -m deploy.cli view --save FILE --namespace NS --connect <the router>``), started before
-the service and stopped after it, recording to a temporary file (its size is printed, so one
-sees it recorded). ``--no-segments`` runs the view without its own segmentation of each cloud.
-Prints per condition the median (and for clustering the p99) of all blocks, and on/off ratios.
+block): per frame, the user + system CPU time of the service process (every thread, /proc) from
+the put to the arrival of the features. Clustering: ``benchmarks/bench_clustering_service.py``'s
+steady-rate run (:func:`run`: ``features/*`` put at ``--rate`` per second to their
+``percepts/clusters``): the service's CPU time read from /proc at the first ``features/object``
+and at every ``percepts/clusters`` (a 10 ms clock tick), per situation over windows of
+``--window`` situations. Wall latency (put to answer) is printed too, with the load average; the
+view's own CPU time is read before it is stopped.
+
+Prints per condition the median CPU time per situation, its ratio to ``off`` with a 95 %
+bootstrap interval (resampling frames, or clustering windows, within each condition), and the
+per-block ratios (each block's median against the same block's ``off``).
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -40,19 +50,41 @@ import bench_clustering_service  # noqa: E402
 import bench_perception  # noqa: E402
 
 from common.keys import Keys  # noqa: E402
+from common.messages import PerceptClusters, decode  # noqa: E402
 from common.runtime import HelpFormatter  # noqa: E402
 from common.zenoh_config import build_config  # noqa: E402
 
+CONDITIONS = {"off": None, "view": [], "raw": ["--no-segments"]}
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of process ``pid`` (every thread) in s; None once it is gone."""
+    return bench_perception._cpu_seconds(pid)
+
+
+def child_pid(module: str) -> int | None:
+    """The pid of this process's child running ``python -m module``, or None."""
+    me = str(os.getpid())
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = (entry / "stat").read_text().rsplit(")", 1)[1].split()[1]
+            if ppid == me and module.encode() in (entry / "cmdline").read_bytes().split(b"\0"):
+                return int(entry.name)
+        except OSError:
+            continue
+    return None
+
 
 @contextlib.contextmanager
-def attached_view(endpoint: str, namespace: str | None, rrd: Path, segments: bool, sizes: list):
-    """``groundling view --save rrd`` on ``endpoint`` until the block ends; ready once it
-    subscribes to ``grounding/updates`` (no service of these benchmarks does)."""
-    cmd = [sys.executable, "-m", "deploy.cli", "view", "--save", str(rrd), "--connect", endpoint]
+def attached_view(endpoint: str, namespace: str | None, rrd: Path, flags: list[str], record: dict):
+    """``groundling view --save rrd [flags]`` on ``endpoint`` until the block ends; ready once it
+    subscribes to ``grounding/updates`` (no service of these benchmarks does). ``record`` gets the
+    view's CPU time (s) and the size of its recording (bytes)."""
+    cmd = [sys.executable, "-m", "deploy.cli", "view", "--save", str(rrd), "--connect", endpoint, *flags]
     if namespace:
         cmd += ["--namespace", namespace]
-    if not segments:
-        cmd.append("--no-segments")
     log = open(rrd.with_suffix(".log"), "wb")
     proc = subprocess.Popen(cmd, cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)), stdout=log,
                             stderr=subprocess.STDOUT)
@@ -65,8 +97,10 @@ def attached_view(endpoint: str, namespace: str | None, rrd: Path, segments: boo
                     raise RuntimeError(f"the view did not subscribe (see {log.name})")
                 time.sleep(0.1)
             probe.undeclare()
+        ready = cpu_seconds(proc.pid)
         yield proc
     finally:
+        done = cpu_seconds(proc.pid)
         proc.send_signal(signal.SIGINT)
         try:
             proc.wait(30)
@@ -74,68 +108,184 @@ def attached_view(endpoint: str, namespace: str | None, rrd: Path, segments: boo
             proc.kill()
             proc.wait(10)
         log.close()
-        sizes.append(rrd.stat().st_size if rrd.exists() else 0)
+        record["view_cpu"] = (done - ready) if done is not None and ready is not None else float("nan")
+        record["rrd_bytes"] = rrd.stat().st_size if rrd.exists() else 0
+
+
+class ClusteringCpu:
+    """The clustering service's CPU time as situations go through it, read from /proc at the
+    first ``features/object`` it is sent and at each ``percepts/clusters`` it answers.
+
+    ``per_situation(window)`` : array (k,), CPU s per situation over consecutive windows of
+    ``window`` answered situations (the first window starts at the first ``features/object``).
+    """
+
+    def __init__(self, endpoint: str):
+        self.endpoint = endpoint
+        self.pid: int | None = None
+        self.start: float | None = None
+        self.readings: list[float] = []
+        self.seen: set[str] = set()
+        self.lock = threading.Lock()
+
+    def _read(self) -> float | None:
+        if self.pid is None:
+            self.pid = child_pid("services.clustering")
+        return None if self.pid is None else cpu_seconds(self.pid)
+
+    def on_objects(self, sample) -> None:
+        with self.lock:
+            if self.start is None:
+                self.start = self._read()
+
+    def on_clusters(self, sample) -> None:
+        situation = decode(PerceptClusters, sample.payload.to_bytes()).situation
+        with self.lock:
+            if situation in self.seen:
+                return
+            self.seen.add(situation)
+            cpu = self._read()
+            if cpu is not None:
+                self.readings.append(cpu)
+
+    @contextlib.contextmanager
+    def attached(self):
+        keys = Keys(None)
+        with zenoh.open(build_config("client", connect=[self.endpoint])) as session:
+            subs = [session.declare_subscriber(keys.object_features, self.on_objects),
+                    session.declare_subscriber(keys.clusters, self.on_clusters)]
+            yield self
+            for s in subs:
+                s.undeclare()
+
+    def per_situation(self, window: int) -> np.ndarray:
+        if self.start is None or not self.readings:
+            return np.array([])
+        marks = np.array([self.start] + self.readings[window - 1::window])
+        return np.diff(marks) / window
+
+
+def bootstrap_ratio(on: np.ndarray, off: np.ndarray, n: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """95 % interval of median(on) / median(off), resampling each condition with replacement."""
+    rng = np.random.default_rng(seed)
+    r = [np.median(rng.choice(on, len(on))) / np.median(rng.choice(off, len(off))) for _ in range(n)]
+    return float(np.percentile(r, 2.5)), float(np.percentile(r, 97.5))
+
+
+def summary(name: str, unit: float, blocks: list[dict[str, np.ndarray]], conditions: list[str]) -> dict:
+    """Median per condition (in 1/unit s), ratio to ``off`` with a bootstrap interval, per-block ratios."""
+    pooled = {c: np.concatenate([b[c] for b in blocks]) for c in conditions}
+    out = {}
+    for c in conditions:
+        fig = {"median": float(np.median(pooled[c]) / unit), "n": int(len(pooled[c])),
+               "blocks": [float(np.median(b[c]) / unit) for b in blocks]}
+        if c != "off" and "off" in conditions:
+            fig["ratio"] = float(np.median(pooled[c]) / np.median(pooled["off"]))
+            fig["ci95"] = bootstrap_ratio(pooled[c], pooled["off"])
+            fig["block_ratios"] = [float(np.median(b[c]) / np.median(b["off"])) for b in blocks]
+        out[c] = fig
+    return out
+
+
+def print_table(title: str, unit: str, figs: dict) -> None:
+    print(f"\n{title}")
+    print(f"{'condition':>10} {'median ' + unit:>12} {'n':>6} {'ratio':>7} {'95% CI':>15}  per block / per-block ratio")
+    for c, f in figs.items():
+        blocks = " ".join(f"{v:.1f}" for v in f["blocks"])
+        if "ratio" in f:
+            br = " ".join(f"{v:.2f}" for v in f["block_ratios"])
+            print(f"{c:>10} {f['median']:>12.2f} {f['n']:>6} {f['ratio']:>7.3f} "
+                  f"{f['ci95'][0]:>7.3f}-{f['ci95'][1]:<7.3f}  {blocks} / {br}")
+        else:
+            print(f"{c:>10} {f['median']:>12.2f} {f['n']:>6} {'':>7} {'':>15}  {blocks}")
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
-    p.add_argument("--blocks", type=int, default=2, help="blocks per condition (off and on in turns)")
+    p.add_argument("--blocks", type=int, default=4, help="blocks; each runs every condition once")
+    p.add_argument("--conditions", nargs="+", choices=list(CONDITIONS), default=list(CONDITIONS),
+                   help="off: no view; view: groundling view --save; raw: the same with --no-segments")
     p.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 4)), help="mOSD learn scenes")
-    p.add_argument("--rounds", type=int, default=2, help="cold frames of each scene per perception block")
-    p.add_argument("--situations", type=int, default=2000, help="situations per clustering block")
-    p.add_argument("--rate", type=float, default=100.0, help="clustering: situations per second")
-    p.add_argument("--no-segments", action="store_true", help="run the view with --no-segments")
+    p.add_argument("--rounds", type=int, default=1, help="cold frames of each scene per perception block")
+    p.add_argument("--situations", type=int, default=1000, help="situations per clustering block")
+    p.add_argument("--rate", type=float, default=50.0, help="clustering: situations per second")
+    p.add_argument("--window", type=int, default=100, help="clustering: situations per CPU reading")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the figures as JSON")
     args = p.parse_args(argv)
-    load0 = os.getloadavg()
-    perception: dict[str, list] = {"off": [], "on": []}
-    clustering: dict[str, list] = {"off": [], "on": []}
-    lost = {"off": 0, "on": 0}
-    sizes: dict[str, list] = {"perception": [], "clustering": []}
+    conds = args.conditions
+    load = [os.getloadavg()[0]]
+    per_cpu, per_wall, clu_cpu, clu_wall = [], [], [], []
+    views: dict[str, list] = {c: [] for c in conds}
+    lost = {c: 0 for c in conds}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for b in range(args.blocks):
-            for cond in ("off", "on"):
+            order = conds[b % len(conds):] + conds[:b % len(conds)]
+            blk = {k: {} for k in ("pc", "pw", "cc", "cw")}
+            for cond in order:
                 label = f"{cond}{b}"
 
-                def view(ns, what):
-                    if cond == "off":
+                def view(ns, what, record):
+                    if CONDITIONS[cond] is None:
                         return None
                     return lambda endpoint: attached_view(endpoint, ns, tmp / f"{what}-{label}.rrd",
-                                                          not args.no_segments, sizes[what])
+                                                          CONDITIONS[cond], record)
 
+                rec_p, rec_c = {}, {}
                 got = bench_perception.bench_service(args.scenes, args.rounds, {label: REPO}, tmp, timeout=240,
-                                                     attach=view(label, "perception"))
-                perception[cond] += got[label]["latency"]
+                                                     attach=view(label, "perception", rec_p))[label]
+                if len(got["cpu"]) != len(got["latency"]):
+                    raise RuntimeError("the perception service's CPU time could not be read from /proc")
+                blk["pc"][cond], blk["pw"][cond] = np.array(got["cpu"]), np.array(got["latency"])
+
+                def attach(endpoint, rec_c=rec_c, label=label):
+                    stack = contextlib.ExitStack()
+                    v = view(None, "clustering", rec_c)
+                    if v is not None:
+                        stack.enter_context(v(endpoint))
+                    rec_c["cpu"] = stack.enter_context(ClusteringCpu(endpoint).attached())
+                    return stack
+
                 latency, n_lost = bench_clustering_service.run(REPO, args.situations, args.rate,
-                                                               tmp / f"state-{label}", 60.0,
-                                                               attach=view(None, "clustering"))
-                clustering[cond] += list(latency[~np.isnan(latency)])
+                                                               tmp / f"state-{label}", 60.0, attach=attach)
+                cpu = rec_c["cpu"].per_situation(args.window)
+                if len(cpu) == 0:
+                    raise RuntimeError("the clustering service's CPU time could not be read from /proc")
+                blk["cc"][cond], blk["cw"][cond] = cpu, latency[~np.isnan(latency)]
                 lost[cond] += n_lost
-                print(f"block {b} {cond}: perception median {np.median(got[label]['latency']) * 1e3:.1f} ms, "
-                      f"clustering median {np.nanmedian(latency) * 1e3:.1f} ms ({n_lost} lost)", flush=True)
-    load1 = os.getloadavg()
-    med = {k: {c: float(np.median(v[c]) * 1e3) for c in v} for k, v in (("perception", perception),
-                                                                       ("clustering", clustering))}
-    p99 = {c: float(np.percentile(clustering[c], 99) * 1e3) for c in clustering}
-    view_kind = "groundling view --save" + (" --no-segments" if args.no_segments else "")
-    print(f"\nload average {load0[0]:.1f} before, {load1[0]:.1f} after; {args.blocks} blocks per condition, "
-          f"in turns; the view: {view_kind}")
-    print(f"{'':44} {'no view':>10} {'view':>10} {'view/none':>10}")
-    print(f"{'perception through the service, median ms':44} {med['perception']['off']:>10.1f} "
-          f"{med['perception']['on']:>10.1f} {med['perception']['on'] / med['perception']['off']:>10.2f}"
-          f"   ({len(perception['off'])} and {len(perception['on'])} cold frames)")
-    print(f"{'clustering service, median ms':44} {med['clustering']['off']:>10.1f} {med['clustering']['on']:>10.1f} "
-          f"{med['clustering']['on'] / med['clustering']['off']:>10.2f}"
-          f"   ({len(clustering['off'])} and {len(clustering['on'])} situations at {args.rate:g}/s; "
-          f"{lost['off']} and {lost['on']} lost)")
-    print(f"{'clustering service, p99 ms':44} {p99['off']:>10.1f} {p99['on']:>10.1f} {p99['on'] / p99['off']:>10.2f}")
-    print(f"recordings written by the view: perception {[round(s / 1e6, 1) for s in sizes['perception']]} MB, "
-          f"clustering {[round(s / 1e6, 2) for s in sizes['clustering']]} MB")
+                views[cond].append({"perception": rec_p, "clustering": {k: v for k, v in rec_c.items() if k != "cpu"}})
+                load.append(os.getloadavg()[0])
+                print(f"block {b} {cond:>4}: perception CPU {np.median(got['cpu']) * 1e3:.0f} ms/frame "
+                      f"(wall {np.median(got['latency']) * 1e3:.0f} ms), clustering CPU {np.median(cpu) * 1e3:.2f} "
+                      f"ms/situation (wall {np.nanmedian(latency) * 1e3:.0f} ms, {n_lost} lost); "
+                      f"load {load[-1]:.1f}" + (f"; the view's CPU {rec_p['view_cpu']:.1f} + {rec_c['view_cpu']:.1f} s"
+                                                if rec_p else ""), flush=True)
+            per_cpu.append(blk["pc"])
+            per_wall.append(blk["pw"])
+            clu_cpu.append(blk["cc"])
+            clu_wall.append(blk["cw"])
+    figs = {"perception_cpu_ms_per_frame": summary("", 1e-3, per_cpu, conds),
+            "perception_wall_ms": summary("", 1e-3, per_wall, conds),
+            "clustering_cpu_ms_per_situation": summary("", 1e-3, clu_cpu, conds),
+            "clustering_wall_ms": summary("", 1e-3, clu_wall, conds)}
+    print(f"\n{args.blocks} blocks, conditions {' '.join(conds)} in rotated turns; load average (1 min) "
+          f"{min(load):.1f}-{max(load):.1f} (median {np.median(load):.1f}); "
+          f"{len(args.scenes) * args.rounds} cold frames and {args.situations} situations at {args.rate:g}/s per block")
+    print_table("perception service, CPU time per cold frame", "ms", figs["perception_cpu_ms_per_frame"])
+    print_table(f"clustering service, CPU time per situation (windows of {args.window})", "ms",
+                figs["clustering_cpu_ms_per_situation"])
+    print_table("perception, wall latency put -> features/object", "ms", figs["perception_wall_ms"])
+    print_table("clustering, wall latency put -> percepts/clusters", "ms", figs["clustering_wall_ms"])
+    print(f"\nlost clustering answers: {lost}")
+    for c in conds:
+        if CONDITIONS[c] is not None:
+            vc = [v["perception"]["view_cpu"] for v in views[c]]
+            mb = [v["perception"]["rrd_bytes"] / 1e6 for v in views[c]]
+            print(f"the view ({c}): CPU {np.median(vc):.1f} s per perception block (median), "
+                  f"recordings {np.median(mb):.1f} MB per perception block")
     if args.json:
-        args.json.write_text(json.dumps({"median_ms": med, "clustering_p99_ms": p99, "lost": lost,
-                                         "load": [load0[0], load1[0]], "view": view_kind,
-                                         "rrd_bytes": sizes}, indent=1))
+        args.json.write_text(json.dumps({"figures": figs, "lost": lost, "load": load, "views": views,
+                                         "args": {k: str(v) for k, v in vars(args).items()}}, indent=1))
     return 0
 
 
