@@ -4,7 +4,7 @@ A Zenoh subscriber to one namespace's keys that logs, on the timeline ``situatio
 which situations were first seen):
 
 * ``scene/cloud``: the camera's points, coloured by segment (``class_id`` 0 the rest of the scene,
-  1 the table, 2 + k object k). The segments are computed here, from the same cloud, by the
+  in the camera's colours, 1 the table, 2 + k object k, each in a colour of its own). The segments are computed here, from the same cloud, by the
   perception core perception runs (:class:`services.perception.pipeline.PerceptionPipeline`,
   default settings): the stack publishes no points, and the view's cost stays in the view.
 * ``scene/objects/shape`` and ``scene/objects/color``: each object's points once the situation is
@@ -48,6 +48,39 @@ log = logging.getLogger("groundling.view")
 #: Segment classes of ``scene/cloud`` before the objects (object k is ``FIRST_OBJECT + k``).
 REST, TABLE, FIRST_OBJECT = 0, 1, 2
 _TABLE_DISTANCE = 0.015  # metres from the plane that count as table points in the view
+#: RGB of the table and of object k (``OBJECT_COLORS[k % len]``) in ``scene/cloud``; the rest of
+#: the scene keeps the camera's colours, so that the segments stand out against what was seen.
+TABLE_COLOR = (100, 150, 220)
+OBJECT_COLORS = ((230, 25, 75), (60, 180, 75), (255, 225, 25), (245, 130, 48), (145, 30, 180),
+                 (70, 240, 240), (240, 50, 230), (210, 245, 60))
+_REST_COLOR = (120, 120, 120)  # where the cloud has no colours
+
+
+def _object_color(k: int) -> tuple[int, int, int]:
+    return OBJECT_COLORS[k % len(OBJECT_COLORS)]
+
+
+def segment_colors(labels: np.ndarray, colors: np.ndarray | None) -> np.ndarray:
+    """RGB per point of ``scene/cloud``: the camera's colour for the rest of the scene (grey
+    without one), the table's colour, each object's own.
+
+    Parameters
+    ----------
+    labels : array (n,) of int
+        Segment class per point (``REST``, ``TABLE``, ``FIRST_OBJECT + k``).
+    colors : array (n, 3) of uint8, or None
+        The cloud's colours.
+
+    Returns
+    -------
+    array (n, 3) of uint8
+    """
+    out = np.empty((len(labels), 3), np.uint8)
+    out[:] = _REST_COLOR if colors is None else colors
+    out[labels == TABLE] = TABLE_COLOR
+    for label in np.unique(labels[labels >= FIRST_OBJECT]):
+        out[labels == label] = _object_color(int(label) - FIRST_OBJECT)
+    return out
 
 
 def _rerun():
@@ -104,8 +137,9 @@ class StackView:
 
             self._pipeline = PerceptionPipeline()
         rr = self.rr
-        rr.log("scene/cloud", rr.AnnotationContext([(REST, "rest", (120, 120, 120)), (TABLE, "table", (90, 60, 30))]
-                                                   + [(FIRST_OBJECT + k, f"object {k}") for k in range(16)]),
+        rr.log("scene/cloud", rr.AnnotationContext([(REST, "rest", _REST_COLOR), (TABLE, "table", TABLE_COLOR)]
+                                                   + [(FIRST_OBJECT + k, f"object {k}", _object_color(k))
+                                                      for k in range(16)]),
                static=True, recording=self.rec)
 
     # -- time --------------------------------------------------------------------------------
@@ -138,8 +172,8 @@ class StackView:
                     labels[obj.indices] = FIRST_OBJECT + k
                     members.append(np.asarray(obj.indices))
             self._objects[msg.situation] = (pts, members)
-            colors = msg.colors[valid] if msg.colors is not None else None
-            rr.log("scene/cloud", rr.Points3D(pts[valid], colors=colors, class_ids=labels[valid]), recording=self.rec)
+            rr.log("scene/cloud", rr.Points3D(pts[valid], colors=segment_colors(labels, msg.colors)[valid],
+                                              class_ids=labels[valid]), recording=self.rec)
             self._log_percept_points(msg.situation)
 
     def on_objects(self, msg: ObjectFeatures) -> None:
@@ -334,8 +368,38 @@ def subscribe(session: zenoh.Session, keys: Keys, view: StackView) -> list:
     return [session.declare_subscriber(key, make(cls, fn)) for key, (cls, fn) in handlers.items()]
 
 
+def blueprint(eye=None):
+    """The view's layout: the cloud by segment in front (with the published boxes), the objects by
+    shape and by colour percept beside it (each in a view of its own, as their points are the
+    cloud's), and the series, the log of utterances and percepts, and the lexicon on the right.
+
+    Parameters
+    ----------
+    eye : rerun.blueprint.archetypes.EyeControls3D, optional
+        Where the 3D views look from (the viewer's own choice when None).
+    """
+    import rerun.blueprint as rrb
+
+    def scene(name: str, entity: str):
+        return rrb.Spatial3DView(origin="/scene", contents=[entity, "/scene/boxes"], name=name, eye_controls=eye)
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(scene("cloud by segment", "/scene/cloud"),
+                         rrb.Horizontal(scene("objects by shape percept", "/scene/objects/shape"),
+                                        scene("objects by colour percept", "/scene/objects/color")),
+                         row_shares=[2, 1]),
+            rrb.Vertical(rrb.TimeSeriesView(origin="/stats", name="words"),
+                         rrb.TimeSeriesView(origin="/action", name="joints"),
+                         rrb.TextLogView(origin="/situation", name="utterances and percepts"),
+                         rrb.TextDocumentView(origin="/lexicon", name="lexicon")),
+            column_shares=[3, 2]),
+        collapse_panels=True)
+
+
 def open_recording(save: str | None = None, serve: bool = False, name: str = "groundling"):
-    """A Rerun recording writing to ``save``, serving the web viewer, or to a spawned viewer."""
+    """A Rerun recording writing to ``save``, serving the web viewer, or to a spawned viewer;
+    :func:`blueprint` is its default layout (a viewer's own layout, where it has one, stays)."""
     rr = _rerun()
     rec = rr.RecordingStream(name)
     if save:
@@ -349,6 +413,7 @@ def open_recording(save: str | None = None, serve: bool = False, name: str = "gr
             rec.spawn()
         except Exception as exc:
             raise RuntimeError(f"could not spawn Rerun's viewer ({exc}); use --save FILE.rrd or --serve") from exc
+    rr.send_blueprint(blueprint(), make_active=False, make_default=True, recording=rec)
     return rec
 
 

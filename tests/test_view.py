@@ -52,14 +52,17 @@ def test_the_recording_has_every_entity_of_the_view(recording):
 
 def test_one_cloud_per_situation_and_segments_that_are_the_published_objects(recording):
     chunks, _ = recording
-    clouds, boxes = {}, {}
+    from deploy.view import OBJECT_COLORS, TABLE_COLOR
+
+    clouds, colors, boxes = {}, {}, {}
     for c in chunks:
         if c.is_static:
             continue
-        cols = _columns(c, "situation", "Points3D:class_ids", "Boxes3D:labels")
+        cols = _columns(c, "situation", "Points3D:class_ids", "Points3D:colors", "Boxes3D:labels")
         if c.entity_path == "/scene/cloud" and "Points3D:class_ids" in cols:
-            for k, ids in zip(cols["situation"], cols["Points3D:class_ids"]):
+            for k, ids, rgba in zip(cols["situation"], cols["Points3D:class_ids"], cols["Points3D:colors"]):
                 clouds.setdefault(k, []).append(np.asarray(ids))
+                colors[k] = np.asarray(rgba, dtype=np.uint64) >> 8  # 0xRRGGBBAA -> 0xRRGGBB
         elif c.entity_path == "/scene/boxes" and "Boxes3D:labels" in cols:
             for k, labels in zip(cols["situation"], cols["Boxes3D:labels"]):
                 boxes[k] = labels
@@ -72,6 +75,11 @@ def test_one_cloud_per_situation_and_segments_that_are_the_published_objects(rec
             segments[int(i) - 2] += 1
         published = {int(lab.split()[1]): int(lab.split("(")[1].split()[0]) for lab in boxes[k]}
         assert dict(segments) == published, (k, dict(segments), published)
+        # The table and each object in a colour of its own (the rest keeps the camera's).
+        packed = [(r << 16) | (g << 8) | b for r, g, b in (TABLE_COLOR, *OBJECT_COLORS)]
+        assert set(colors[k][ids == 1]) == {packed[0]}
+        for j in segments:
+            assert set(colors[k][ids == 2 + j]) == {packed[1 + j % len(OBJECT_COLORS)]}, (k, j)
 
 
 def test_the_percept_entities_name_the_grounded_words(recording):
