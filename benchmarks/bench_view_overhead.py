@@ -127,6 +127,7 @@ class ClusteringCpu:
         self.readings: list[float] = []
         self.seen: set[str] = set()
         self.lock = threading.Lock()
+        self.errors: list[str] = []
 
     def _read(self) -> float | None:
         if self.pid is None:
@@ -134,19 +135,29 @@ class ClusteringCpu:
         return None if self.pid is None else cpu_seconds(self.pid)
 
     def on_objects(self, sample) -> None:
-        with self.lock:
-            if self.start is None:
-                self.start = self._read()
+        try:
+            with self.lock:
+                if self.start is None:
+                    self.start = self._read()
+        except Exception as exc:  # a callback's exception would be lost in Zenoh's thread
+            self.errors.append(repr(exc))
 
     def on_clusters(self, sample) -> None:
-        situation = decode(PerceptClusters, sample.payload.to_bytes()).situation
-        with self.lock:
-            if situation in self.seen:
-                return
-            self.seen.add(situation)
-            cpu = self._read()
-            if cpu is not None:
-                self.readings.append(cpu)
+        try:
+            situation = decode(PerceptClusters, sample.payload.to_bytes()).situation
+            with self.lock:
+                if situation in self.seen:
+                    return
+                self.seen.add(situation)
+                cpu = self._read()
+                if cpu is not None:
+                    self.readings.append(cpu)
+        except Exception as exc:
+            self.errors.append(repr(exc))
+
+    def diagnosis(self) -> str:
+        return (f"pid {self.pid}, start {self.start}, {len(self.readings)} readings of {len(self.seen)} answers, "
+                f"errors {self.errors[:3]}")
 
     @contextlib.contextmanager
     def attached(self):
@@ -174,6 +185,8 @@ def bootstrap_ratio(on: np.ndarray, off: np.ndarray, n: int = 2000, seed: int = 
 
 def summary(name: str, unit: float, blocks: list[dict[str, np.ndarray]], conditions: list[str]) -> dict:
     """Median per condition (in 1/unit s), ratio to ``off`` with a bootstrap interval, per-block ratios."""
+    blocks = [{c: v[~np.isnan(v)] for c, v in b.items()} for b in blocks]
+    blocks = [b for b in blocks if all(len(b[c]) for c in conditions)]  # a block without a reading is left out
     pooled = {c: np.concatenate([b[c] for b in blocks]) for c in conditions}
     out = {}
     for c in conditions:
@@ -250,7 +263,9 @@ def main(argv=None) -> int:
                                                                tmp / f"state-{label}", 60.0, attach=attach)
                 cpu = rec_c["cpu"].per_situation(args.window)
                 if len(cpu) == 0:
-                    raise RuntimeError("the clustering service's CPU time could not be read from /proc")
+                    print(f"block {b} {cond}: no CPU reading of the clustering service ({rec_c['cpu'].diagnosis()})",
+                          flush=True)
+                    cpu = np.array([np.nan])
                 blk["cc"][cond], blk["cw"][cond] = cpu, latency[~np.isnan(latency)]
                 lost[cond] += n_lost
                 views[cond].append({"perception": rec_p, "clustering": {k: v for k, v in rec_c.items() if k != "cpu"}})
@@ -264,6 +279,10 @@ def main(argv=None) -> int:
             per_wall.append(blk["pw"])
             clu_cpu.append(blk["cc"])
             clu_wall.append(blk["cw"])
+            if args.json:  # every block as it ends, so that a run cut short keeps what it measured
+                args.json.with_suffix(".blocks.json").write_text(json.dumps(
+                    [{k: {c: v.tolist() for c, v in d.items()} for k, d in zip(("pc", "pw", "cc", "cw"), blks)}
+                     for blks in zip(per_cpu, per_wall, clu_cpu, clu_wall)]))
     figs = {"perception_cpu_ms_per_frame": summary("", 1e-3, per_cpu, conds),
             "perception_wall_ms": summary("", 1e-3, per_wall, conds),
             "clustering_cpu_ms_per_situation": summary("", 1e-3, clu_cpu, conds),
