@@ -368,26 +368,26 @@ def subscribe(session: zenoh.Session, keys: Keys, view: StackView) -> list:
     return [session.declare_subscriber(key, make(cls, fn)) for key, (cls, fn) in handlers.items()]
 
 
-def blueprint(eye=None):
+def blueprint(eye=None, objects_eye=None):
     """The view's layout: the cloud by segment in front (with the published boxes), the objects by
     shape and by colour percept beside it (each in a view of its own, as their points are the
     cloud's), and the series, the log of utterances and percepts, and the lexicon on the right.
 
     Parameters
     ----------
-    eye : rerun.blueprint.archetypes.EyeControls3D, optional
-        Where the 3D views look from (the viewer's own choice when None).
+    eye, objects_eye : rerun.blueprint.archetypes.EyeControls3D, optional
+        Where the cloud's 3D view and the objects' look from (the viewer's own choice when None).
     """
     import rerun.blueprint as rrb
 
-    def scene(name: str, entity: str):
-        return rrb.Spatial3DView(origin="/scene", contents=[entity, "/scene/boxes"], name=name, eye_controls=eye)
+    def scene(name: str, entity: str, at):
+        return rrb.Spatial3DView(origin="/scene", contents=[entity, "/scene/boxes"], name=name, eye_controls=at)
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(scene("cloud by segment", "/scene/cloud"),
-                         rrb.Horizontal(scene("objects by shape percept", "/scene/objects/shape"),
-                                        scene("objects by colour percept", "/scene/objects/color")),
+            rrb.Vertical(scene("cloud by segment", "/scene/cloud", eye),
+                         rrb.Horizontal(scene("objects by shape percept", "/scene/objects/shape", objects_eye),
+                                        scene("objects by colour percept", "/scene/objects/color", objects_eye)),
                          row_shares=[2, 1]),
             rrb.Vertical(rrb.TimeSeriesView(origin="/stats", name="words"),
                          rrb.TimeSeriesView(origin="/action", name="joints"),
