@@ -187,6 +187,8 @@ def summary(name: str, unit: float, blocks: list[dict[str, np.ndarray]], conditi
     """Median per condition (in 1/unit s), ratio to ``off`` with a bootstrap interval, per-block ratios."""
     blocks = [{c: v[~np.isnan(v)] for c, v in b.items()} for b in blocks]
     blocks = [b for b in blocks if all(len(b[c]) for c in conditions)]  # a block without a reading is left out
+    if not blocks:
+        return {}
     pooled = {c: np.concatenate([b[c] for b in blocks]) for c in conditions}
     out = {}
     for c in conditions:
@@ -213,6 +215,23 @@ def print_table(title: str, unit: str, figs: dict) -> None:
             print(f"{c:>10} {f['median']:>12.2f} {f['n']:>6} {'':>7} {'':>15}  {blocks}")
 
 
+def figures(blocks: dict[str, list], conds: list[str]) -> dict:
+    """The four tables from per-block arrays (``pc``/``pw`` perception CPU/wall, ``cc``/``cw``
+    clustering CPU/wall, in s)."""
+    return {"perception_cpu_ms_per_frame": summary("", 1e-3, blocks["pc"], conds),
+            "perception_wall_ms": summary("", 1e-3, blocks["pw"], conds),
+            "clustering_cpu_ms_per_situation": summary("", 1e-3, blocks["cc"], conds),
+            "clustering_wall_ms": summary("", 1e-3, blocks["cw"], conds)}
+
+
+def print_figures(figs: dict, window: int) -> None:
+    print_table("perception service, CPU time per cold frame", "ms", figs["perception_cpu_ms_per_frame"])
+    print_table(f"clustering service, CPU time per situation (windows of {window})", "ms",
+                figs["clustering_cpu_ms_per_situation"])
+    print_table("perception, wall latency put -> features/object", "ms", figs["perception_wall_ms"])
+    print_table("clustering, wall latency put -> percepts/clusters", "ms", figs["clustering_wall_ms"])
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
     p.add_argument("--blocks", type=int, default=4, help="blocks; each runs every condition once")
@@ -223,9 +242,20 @@ def main(argv=None) -> int:
     p.add_argument("--situations", type=int, default=1000, help="situations per clustering block")
     p.add_argument("--rate", type=float, default=50.0, help="clustering: situations per second")
     p.add_argument("--window", type=int, default=100, help="clustering: situations per CPU reading")
+    p.add_argument("--drain", type=float, default=600.0,
+                   help="clustering: seconds to wait for the last answers (a starved service takes minutes)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the figures as JSON")
+    p.add_argument("--summary", type=Path, default=None, metavar="FILE.blocks.json",
+                   help="print the tables of the blocks a run wrote (--json) and measure nothing")
     args = p.parse_args(argv)
     conds = args.conditions
+    if args.summary:
+        blocks = json.loads(args.summary.read_text())
+        figs = figures({k: [{c: np.array(v) for c, v in b[k].items()} for b in blocks] for k in ("pc", "pw", "cc", "cw")},
+                       [c for c in conds if c in blocks[0]["pc"]])
+        print(f"{len(blocks)} blocks from {args.summary}")
+        print_figures(figs, args.window)
+        return 0
     load = [os.getloadavg()[0]]
     per_cpu, per_wall, clu_cpu, clu_wall = [], [], [], []
     views: dict[str, list] = {c: [] for c in conds}
@@ -259,8 +289,16 @@ def main(argv=None) -> int:
                     rec_c["cpu"] = stack.enter_context(ClusteringCpu(endpoint).attached())
                     return stack
 
-                latency, n_lost = bench_clustering_service.run(REPO, args.situations, args.rate,
-                                                               tmp / f"state-{label}", 60.0, attach=attach)
+                for attempt in range(3):
+                    try:
+                        latency, n_lost = bench_clustering_service.run(REPO, args.situations, args.rate,
+                                                                       tmp / f"state-{label}-{attempt}", args.drain,
+                                                                       attach=attach)
+                        break
+                    except RuntimeError as exc:  # a service starved of CPU past its start timeout
+                        if attempt == 2:
+                            raise
+                        print(f"block {b} {cond}: {exc}; again", flush=True)
                 cpu = rec_c["cpu"].per_situation(args.window)
                 if len(cpu) == 0:
                     print(f"block {b} {cond}: no CPU reading of the clustering service ({rec_c['cpu'].diagnosis()})",
@@ -283,18 +321,11 @@ def main(argv=None) -> int:
                 args.json.with_suffix(".blocks.json").write_text(json.dumps(
                     [{k: {c: v.tolist() for c, v in d.items()} for k, d in zip(("pc", "pw", "cc", "cw"), blks)}
                      for blks in zip(per_cpu, per_wall, clu_cpu, clu_wall)]))
-    figs = {"perception_cpu_ms_per_frame": summary("", 1e-3, per_cpu, conds),
-            "perception_wall_ms": summary("", 1e-3, per_wall, conds),
-            "clustering_cpu_ms_per_situation": summary("", 1e-3, clu_cpu, conds),
-            "clustering_wall_ms": summary("", 1e-3, clu_wall, conds)}
+    figs = figures({"pc": per_cpu, "pw": per_wall, "cc": clu_cpu, "cw": clu_wall}, conds)
     print(f"\n{args.blocks} blocks, conditions {' '.join(conds)} in rotated turns; load average (1 min) "
           f"{min(load):.1f}-{max(load):.1f} (median {np.median(load):.1f}); "
           f"{len(args.scenes) * args.rounds} cold frames and {args.situations} situations at {args.rate:g}/s per block")
-    print_table("perception service, CPU time per cold frame", "ms", figs["perception_cpu_ms_per_frame"])
-    print_table(f"clustering service, CPU time per situation (windows of {args.window})", "ms",
-                figs["clustering_cpu_ms_per_situation"])
-    print_table("perception, wall latency put -> features/object", "ms", figs["perception_wall_ms"])
-    print_table("clustering, wall latency put -> percepts/clusters", "ms", figs["clustering_wall_ms"])
+    print_figures(figs, args.window)
     print(f"\nlost clustering answers: {lost}")
     for c in conds:
         if CONDITIONS[c] is not None:
