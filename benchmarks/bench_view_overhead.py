@@ -10,7 +10,7 @@ its own process); ``raw`` the same with ``--no-segments``. Each block runs every
 the order rotated block by block (off view raw, view raw off, ...), so that all conditions see
 about the same machine load.
 
-Perception: ``benchmarks/bench_perception.py``'s through-the-service run (:func:`bench_service`:
+Perception: ``perception_service_timing.bench_service`` (``bench_perception.py``'s through-the-service run:
 cold mOSD frames put on ``robot/cloud`` to their ``features/object``, one fresh service per
 block): per frame, the user + system CPU time of the service process (every thread, /proc) from
 the put to the arrival of the features. Clustering: ``benchmarks/bench_clustering_service.py``'s
@@ -47,7 +47,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 import bench_clustering_service  # noqa: E402
-import bench_perception  # noqa: E402
+import perception_service_timing  # noqa: E402
 
 from common.keys import Keys  # noqa: E402
 from common.messages import PerceptClusters, decode  # noqa: E402
@@ -59,7 +59,7 @@ CONDITIONS = {"off": None, "view": [], "raw": ["--no-segments"]}
 
 def cpu_seconds(pid: int) -> float | None:
     """User + system CPU time of process ``pid`` (every thread) in s; None once it is gone."""
-    return bench_perception._cpu_seconds(pid)
+    return perception_service_timing._cpu_seconds(pid)
 
 
 def child_pid(module: str) -> int | None:
@@ -275,7 +275,7 @@ def main(argv=None) -> int:
                                                           CONDITIONS[cond], record)
 
                 rec_p, rec_c = {}, {}
-                got = bench_perception.bench_service(args.scenes, args.rounds, {label: REPO}, tmp, timeout=240,
+                got = perception_service_timing.bench_service(args.scenes, args.rounds, {label: REPO}, tmp, timeout=240,
                                                      attach=view(label, "perception", rec_p))[label]
                 if len(got["cpu"]) != len(got["latency"]):
                     raise RuntimeError("the perception service's CPU time could not be read from /proc")
