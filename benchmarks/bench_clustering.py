@@ -14,7 +14,7 @@ Dirichlet around a per-class histogram, action = 30 values around a per-class ve
 Gaussian noise. One object and one action per situation, so ``n`` stored percepts per modality.
 
     .venv/bin/python benchmarks/bench_clustering.py [--sizes 1000 10000 100000] [--situations 30]
-    .venv/bin/python benchmarks/bench_clustering.py --ari 20000 [--ari-every 500] [--sized]
+    .venv/bin/python benchmarks/bench_clustering.py --ari 20000 [--ari-every 500] [--sized] [--full-below N]
 
 ``--ari N`` instead feeds ``N`` situations of separated percepts (``experiments.synthetic``: five
 shapes, colours and actions) one at a time, as a robot would, and prints the ARI per modality,
@@ -72,10 +72,11 @@ def time_situations(engine: ClusteringEngine, shapes, colors, actions, start: in
     return out
 
 
-def ari_over_time(n: int, every: int, sized: bool, seed: int) -> None:
-    """ARI per modality every ``every`` situations of separated percepts, fed one at a time."""
+def ari_over_time(n: int, every: int, sized: bool, seed: int, full_below: int | None = None) -> None:
+    """ARI per modality every ``every`` situations of separated percepts, fed one at a time
+    (``full_below``: the modalities' setting, None for the core's default)."""
     data = separated(n, seed)
-    engine = ClusteringEngine()
+    engine = ClusteringEngine(default_configs() if full_below is None else default_configs(full_below=full_below))
     times: list[float] = []
     print(f"{'situations':>10} " + " ".join(f"{m + ' ARI':>10} {'k':>3}" for m in MODALITIES)
           + f" {'model':>6} {'ms med':>7} {'ms max':>8}")
@@ -108,9 +109,12 @@ def main(argv=None) -> int:
                         help="instead: ARI per modality while N situations of separated percepts arrive")
     parser.add_argument("--ari-every", type=int, default=500, metavar="K", help="with --ari: the ARI every K situations")
     parser.add_argument("--sized", action="store_true", help="--ari: objects carry their size (shape = VFH + size)")
+    parser.add_argument("--full-below", type=int, default=None, metavar="N",
+                        help="--ari: full refits below N stored percepts (the service's is "
+                             "services.clustering.node.SERVICE_FULL_BELOW; default: the core's)")
     args = parser.parse_args(argv)
     if args.ari:
-        ari_over_time(args.ari, args.ari_every, args.sized, args.seed)
+        ari_over_time(args.ari, args.ari_every, args.sized, args.seed, args.full_below)
         return 0
     rng = np.random.default_rng(args.seed)
     print(f"{'stored':>8} {'full ms':>10} {'incr. ms':>10} {'ratio':>7} {'incr. p90':>10} "

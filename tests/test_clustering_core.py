@@ -339,3 +339,61 @@ def test_batch_fit_from_the_cluster_tree_equals_dbscan():
             a = IncrementalDBSCAN.fit(x, eps, m, distances=d, tree=tree).labels()
             b = IncrementalDBSCAN.fit(x, eps, m, distances=d).labels()
             assert np.array_equal(a, b), (trial, eps)
+
+
+def test_the_tree_walk_gives_scipys_disjoint_set_roots_and_prim_a_minimum_tree():
+    """The eps rule's walk up the tree: the merges and union roots scipy's DisjointSet gives (larger
+    group's root, on equal sizes the lower index: the roots label the cuts' clusters), and Prim's
+    tree a minimum spanning tree with its edges in Prim's order, ties included."""
+    from scipy.cluster.hierarchy import DisjointSet
+    from scipy.sparse.csgraph import minimum_spanning_tree
+    from scipy.spatial.distance import squareform
+
+    from services.clustering.parameters import _merges, _prim, cluster_tree
+
+    rng = np.random.default_rng(11)
+    for trial in range(5):
+        x = np.round(rng.normal(0, 1, (80 + 20 * trial, 3)), 1)  # coarse values: many tied weights
+        m = 2 + trial
+        tree = cluster_tree(x, m)
+        order = np.argsort(tree.weights, kind="stable")
+        groups, merges, steps = DisjointSet(range(len(x))), [], []
+        for pos, e in enumerate(order):
+            ra, rb = groups[int(tree.rows[e])], groups[int(tree.cols[e])]
+            if groups.subset_size(ra) >= m and groups.subset_size(rb) >= m and pos > 0:
+                merges.append(pos)
+            groups.merge(ra, rb)
+            steps.append((pos, ra, rb) if groups[ra] == ra else (pos, rb, ra))
+        assert _merges(len(x), tree.rows, tree.cols, order, m) == (merges, steps), trial
+        d = squareform(pdist(x))
+        core = np.partition(d, m - 1, axis=1)[:, m - 1]
+        mr = np.maximum(np.maximum(core[:, None], core[None, :]), d)
+        rows, cols, weights = _prim(mr)
+        assert np.array_equal(weights, mr[rows, cols])
+        assert len(np.unique(cols)) == len(x) - 1 and 0 not in cols  # every point joins once, from 0
+        off = mr + 1.0  # scipy drops zero weights; shifted, the total weight is the same
+        assert np.isclose(weights.sum() + len(weights), minimum_spanning_tree(off).sum())
+        # Prim's order: each point joins at its distance to the points that joined before it.
+        seen = [0]
+        for r, c, w in zip(rows, cols, weights):
+            assert r in seen and w == mr[c, seen].min() and r == seen[int(np.argmin(mr[c, seen]))]
+            seen.append(c)
+
+
+@pytest.mark.parametrize("kind", ["histogram", "vector", "shape"])
+def test_fit_transform_is_fit_then_transform(kind):
+    """A refit maps the percepts it was fitted on with the fit's scaled rows: the same values as
+    fit(x).transform(x), bit for bit."""
+    rng = np.random.default_rng(2)
+    if kind == "vector":
+        x = rng.normal(0, 1, (90, 30))
+        make = lambda **kw: Embedding(kind, groups=tuple(i % 5 for i in range(30)), **kw)  # noqa: E731
+    else:
+        x = rng.dirichlet(np.full(308, 0.3), 90)
+        if kind == "shape":
+            x = np.hstack([x, rng.uniform(0.05, 0.3, (90, 3))])
+        make = lambda **kw: Embedding(kind, **kw)  # noqa: E731
+    for rows in (x, x[:1], x[:40]):
+        assert np.array_equal(make().fit_transform(rows), make().fit(rows).transform(rows))
+    # The PCA fitted on a subsample, every row mapped.
+    assert np.array_equal(make(fit_rows=50).fit_transform(x), make(fit_rows=50).fit(x).transform(x))

@@ -154,6 +154,16 @@ class Embedding:
 
     def fit(self, x: np.ndarray) -> "Embedding":
         """Fit the scaling and the PCA on ``x`` of shape (n, d)."""
+        self._fit(x)
+        return self
+
+    def fit_transform(self, x: np.ndarray) -> np.ndarray:
+        """Fit on ``x`` of shape (n, d) and map it: ``fit(x).transform(x)``, the same values, with
+        the scaled rows of the fit reused (a full refit after every situation does both)."""
+        return self._fit(x)
+
+    def _fit(self, x: np.ndarray) -> np.ndarray:
+        """Fit; returns ``transform(x)``."""
         if self.kind not in (HISTOGRAM, VECTOR, SHAPE):
             raise ValueError(f"unknown embedding kind {self.kind!r}")
         x = np.asarray(x, dtype=np.float64)
@@ -181,27 +191,31 @@ class Embedding:
             self.center_ = z.mean(axis=0) if n else np.zeros(d)
             self.components_ = np.zeros((1, d))
             self.components_[0, 0] = 1.0
-            return self
-        if n > self.fit_rows:
-            # PCA directions are settled long before 20k rows; fit on a seeded subsample.
-            z = z[np.random.default_rng(0).choice(n, self.fit_rows, replace=False)]
-        center, components, ratio = principal_axes(z, max_k)
+            return self._project(z)
+        # PCA directions are settled long before 20k rows; beyond, fit on a seeded subsample.
+        fit_z = z[np.random.default_rng(0).choice(n, self.fit_rows, replace=False)] if n > self.fit_rows else z
+        center, components, ratio = principal_axes(fit_z, max_k)
         k = int(np.searchsorted(np.cumsum(ratio), self.variance) + 1)
         k = max(1, min(k, max_k, len(components)))
         self.center_ = center
         self.components_ = components[:k].copy()
-        return self
+        return self._project(z)
 
-    def _fit_shape(self, x: np.ndarray) -> "Embedding":
-        vfh = Embedding(HISTOGRAM, self.variance, self.max_components, self.fit_rows).fit(x[:, :VFH_LENGTH])
+    def _project(self, z: np.ndarray) -> np.ndarray:
+        return (z - self.center_) @ self.components_.T
+
+    def _fit_shape(self, x: np.ndarray) -> np.ndarray:
+        vfh = Embedding(HISTOGRAM, self.variance, self.max_components, self.fit_rows)
+        a = vfh._fit(x[:, :VFH_LENGTH])
         self.vfh_ = vfh
         self.has_size_ = x.shape[1] > VFH_LENGTH
-        self.vfh_scale_ = _rms(vfh.transform(x[:, :VFH_LENGTH]))
-        if self.has_size_:
-            ls = np.log(np.maximum(x[:, VFH_LENGTH:], MIN_SIZE))
-            self.size_mean_ = ls.mean(axis=0)
-            self.size_scale_ = _rms(ls - self.size_mean_)
-        return self
+        self.vfh_scale_ = _rms(a)
+        if not self.has_size_:
+            return a
+        ls = np.log(np.maximum(x[:, VFH_LENGTH:], MIN_SIZE))
+        self.size_mean_ = ls.mean(axis=0)
+        self.size_scale_ = _rms(ls - self.size_mean_)
+        return np.hstack([a * (self.vfh_weight / self.vfh_scale_), (ls - self.size_mean_) / self.size_scale_])
 
     @property
     def dimension(self) -> int:
@@ -224,8 +238,7 @@ class Embedding:
             a = self.vfh_.transform(x[:, :VFH_LENGTH]) * (self.vfh_weight / self.vfh_scale_)
             b = (np.log(np.maximum(x[:, VFH_LENGTH:], MIN_SIZE)) - self.size_mean_) / self.size_scale_
             return np.hstack([a, b])
-        z = self._scale(np.asarray(x, dtype=np.float64))
-        return (z - self.center_) @ self.components_.T
+        return self._project(self._scale(np.asarray(x, dtype=np.float64)))
 
 
 def _rms(z: np.ndarray) -> float:

@@ -24,8 +24,6 @@ two clusters may differ from it, by this documented, order-free rule.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from sklearn.cluster import DBSCAN
 from sklearn.neighbors import NearestNeighbors
 
@@ -33,17 +31,37 @@ NOISE = -1
 
 
 def _tree_components(tree, core: np.ndarray, eps: float) -> np.ndarray:
-    """Component of every point in the cluster tree cut at ``eps``, among the ``core`` points.
+    """Component of every point in the cluster tree cut at ``eps``, among the ``core`` points:
+    the smallest point index of its component, shape (n,).
 
     The tree is a minimum spanning tree of the mutual reachability distance
     ``max(core_a, core_b, d(a, b))``, which is <= eps exactly when both points are core and
     within eps: its components at eps are those of the core points' eps graph (a spanning
-    tree's cut keeps every threshold graph's components), which are DBSCAN's clusters.
+    tree's cut keeps every threshold graph's components), which are DBSCAN's clusters. A
+    union-find over the kept edges (a forest: at most n - 1, no cycle), each component rooted
+    at its smallest index; scipy's ``connected_components`` costs more in input checks at the
+    sizes a refit after every situation has.
     """
     n = len(core)
     keep = (tree.weights <= eps) & core[tree.rows] & core[tree.cols]
-    graph = coo_matrix((np.ones(int(keep.sum())), (tree.rows[keep], tree.cols[keep])), shape=(n, n))
-    return connected_components(graph, directed=False)[1]
+    parent = list(range(n))
+    for a, b in zip(tree.rows[keep].tolist(), tree.cols[keep].tolist()):
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        while parent[b] != b:
+            parent[b] = parent[parent[b]]
+            b = parent[b]
+        if a < b:
+            parent[b] = a
+        else:
+            parent[a] = b
+    roots = np.asarray(parent, dtype=np.int64)
+    while True:
+        nxt = roots[roots]
+        if np.array_equal(nxt, roots):
+            return roots
+        roots = nxt
 
 
 class IncrementalDBSCAN:

@@ -64,7 +64,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.cluster.hierarchy import DisjointSet
 from scipy.spatial.distance import pdist, squareform
 
 # DBSCAN needs eps > 0; "below every link" for identical points.
@@ -172,7 +171,11 @@ def silhouette_values(d: np.ndarray, labels: np.ndarray) -> np.ndarray:
     s : ndarray of shape (n,), in [-1, 1]
     """
     _, inv = np.unique(labels, return_inverse=True)
-    k = inv.max() + 1
+    return _silhouette_of(d, inv, int(inv.max()) + 1)
+
+
+def _silhouette_of(d: np.ndarray, inv: np.ndarray, k: int) -> np.ndarray:
+    """:func:`silhouette_values` for labels already numbered ``0 .. k - 1`` (``inv``)."""
     onehot = np.zeros((len(inv), k))
     onehot[np.arange(len(inv)), inv] = 1.0
     sums = d @ onehot
@@ -191,23 +194,32 @@ def _prim(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """MST of a dense symmetric weight matrix by Prim's algorithm, O(n^2) in numpy.
 
     scipy's ``minimum_spanning_tree`` sorts all n^2 entries of a dense input
-    (measured 0.85 s at n = 1000 against 15 ms here).
+    (measured 0.85 s at n = 1000 against 15 ms here). Edges come in the order Prim adds them,
+    from point 0, ties to the lowest index (the eps rule's tie groups keep that order).
+
+    The loop is the whole cost below a few hundred points (a full refit after every
+    situation), so it makes four numpy calls per point into preallocated arrays: ``best`` is
+    each point's distance to the tree for the choice (inf once in it), ``guard`` the same for
+    the update (-inf once in it, so no weight undercuts it).
     """
     n = len(w)
     rows, cols, weights = np.empty(n - 1, np.int64), np.empty(n - 1, np.int64), np.empty(n - 1)
     best = w[0].astype(np.float64, copy=True)
-    parent = np.zeros(n, dtype=np.int64)
-    done = np.zeros(n, dtype=bool)
-    done[0] = True
     best[0] = np.inf
+    guard = best.copy()
+    guard[0] = -np.inf
+    parent = np.zeros(n, dtype=np.int64)
+    closer = np.empty(n, dtype=bool)
     for i in range(n - 1):
-        j = int(np.argmin(best))
+        j = int(best.argmin())
         rows[i], cols[i], weights[i] = parent[j], j, best[j]
-        done[j] = True
         best[j] = np.inf
-        closer = (w[j] < best) & ~done
-        best[closer] = w[j][closer]
-        parent[closer] = j
+        guard[j] = -np.inf
+        wj = w[j]
+        np.less(wj, guard, out=closer)
+        np.copyto(best, wj, where=closer)
+        np.copyto(guard, wj, where=closer)
+        np.copyto(parent, j, where=closer)
     return rows, cols, weights
 
 
@@ -224,20 +236,35 @@ def _roots(parent: np.ndarray) -> np.ndarray:
 def _merges(n: int, rows: np.ndarray, cols: np.ndarray, order: np.ndarray,
             min_size: int) -> tuple[list[int], list[tuple[int, int, int]]]:
     """Walk the MST edges in ``order``: the positions of the cluster merges (an edge joining two
-    groups of at least ``min_size`` points) and every union ``(position, root, absorbed root)``."""
-    groups = DisjointSet(range(n))
+    groups of at least ``min_size`` points) and every union ``(position, root, absorbed root)``.
+
+    A union-find on Python lists (one walk per refit, n - 1 edges: scipy's ``DisjointSet`` costs
+    several times more per call). The root of a union is the larger group's, on equal sizes the
+    lower index: the roots label the cuts' clusters (:func:`_kruskal_merges`).
+    """
+    parent = list(range(n))
+    size = [1] * n
     merge_pos = []
     steps = []
-    for pos, e in enumerate(order):
-        a, b = int(rows[e]), int(cols[e])
-        ra, rb = groups[a], groups[b]
+    a_list, b_list = rows[order].tolist(), cols[order].tolist()
+    for pos in range(len(a_list)):
+        ra = a_list[pos]
+        while parent[ra] != ra:
+            parent[ra] = parent[parent[ra]]
+            ra = parent[ra]
+        rb = b_list[pos]
+        while parent[rb] != rb:
+            parent[rb] = parent[parent[rb]]
+            rb = parent[rb]
         if ra == rb:
             continue
-        if groups.subset_size(ra) >= min_size and groups.subset_size(rb) >= min_size and pos > 0:
+        sa, sb = size[ra], size[rb]
+        if sa >= min_size and sb >= min_size and pos > 0:
             merge_pos.append(pos)
-        groups.merge(ra, rb)
-        if groups[ra] != ra:
+        if sa < sb or (sa == sb and rb < ra):
             ra, rb = rb, ra
+        parent[rb] = ra
+        size[ra] = sa + sb
         steps.append((pos, ra, rb))
     return merge_pos, steps
 
@@ -341,18 +368,16 @@ def choose_eps(x: np.ndarray, min_samples: int, min_silhouette: float = 0.25, ma
         # histograms) give a level of 0, where it would be 0 and DBSCAN refuses eps <= 0.
         eps = float(np.sqrt(lo * hi)) if lo > 0 else max(hi * 0.5, _MIN_EPS)
         is_core = core <= eps
-        labels = roots[is_core]
-        if len(np.unique(labels)) < 2:
-            continue
         idx = np.flatnonzero(is_core)
         if len(idx) > silhouette_sample:
-            keep = np.sort(np.argsort(rank[idx], kind="stable")[:silhouette_sample])
-            idx, labels = idx[keep], labels[keep]
-            if len(np.unique(labels)) < 2:
-                continue
-        sil = silhouette_values(distances[np.ix_(idx, idx)], labels)
+            idx = idx[np.sort(np.argsort(rank[idx], kind="stable")[:silhouette_sample])]
+        # One numbering of the cut's clusters serves the count and the silhouette.
+        _, inv = np.unique(roots[idx], return_inverse=True)
+        k = int(inv.max()) + 1 if len(inv) else 0
+        if k < 2:
+            continue
+        sil = _silhouette_of(distances if len(idx) == n else distances[np.ix_(idx, idx)], inv, k)
         score = float(sil.mean()) * float(is_core.mean())
-        k = len(np.unique(labels))
         values = None
         if hysteresis_z > 0:
             # Per percept: its silhouette, 0 as noise, NaN when a sampled cut did not score it.

@@ -197,9 +197,9 @@ def model_sample(ids: np.ndarray, n: int, size: int, seed: int = 0) -> np.ndarra
     return np.sort(np.concatenate(chosen))
 
 
-def _embedding(config, x: np.ndarray) -> Embedding:
+def _embedding(config) -> Embedding:
     return Embedding(kind=config.kind, variance=config.variance, max_components=config.max_components,
-                     groups=config.groups, vfh_weight=config.vfh_weight).fit(x)
+                     groups=config.groups, vfh_weight=config.vfh_weight)
 
 
 def isolated(z: np.ndarray, min_samples: int, factor: float, distances: np.ndarray | None = None,
@@ -255,8 +255,8 @@ def fit_model(config, x: np.ndarray, previous_clusters: int | None = None,
     n = len(x)
     sample = model_sample(np.empty(0, np.int64) if ids is None else ids, n, config.model_size)
     xs = x[sample]
-    emb = _embedding(config, xs)
-    zs = emb.transform(xs)
+    emb = _embedding(config)
+    zs = emb.fit_transform(xs)
     m = config.min_samples or default_min_samples(len(sample), emb.dimension)
     # One all-pairs matrix of the model and one cluster tree on it serve the outlier test, the
     # eps rule and DBSCAN (whose clusters are the tree's components at eps).
@@ -267,7 +267,7 @@ def fit_model(config, x: np.ndarray, previous_clusters: int | None = None,
         out = isolated(zs, m, config.outlier_factor, distances=d, tree=tree)
         if out.any():
             outliers = int(out.sum())
-            emb = _embedding(config, xs[~out])
+            emb = _embedding(config).fit(xs[~out])
             zs = emb.transform(xs)
             m = config.min_samples or default_min_samples(len(sample), emb.dimension)
             d = squareform(pdist(zs))
