@@ -101,11 +101,12 @@ def test_restart_publishes_the_situation_a_kill_caught_in_flight(start_service, 
     """kill -9 after a situation was logged, before its result went out: the restarted service
     publishes that result, exactly as the uninterrupted engine computed it."""
     from services.clustering.engine import ClusteringEngine
+    from services.clustering.node import service_configs
     from services.clustering.state import ClusteringState
 
     sits = separated_situations(12, seed=3)
     # The state directory as the killed service left it: 11 situations saved, the 12th only logged.
-    engine, state = ClusteringEngine(), ClusteringState(tmp_path / "state")
+    engine, state = ClusteringEngine(service_configs()), ClusteringState(tmp_path / "state")
     for i, (sid, obj, vec, _) in enumerate(sits):
         arrays = engine.prepare(sid, [(obj.shape, obj.color, obj.extent)], vec)  # as the node passes them
         state.append(sid, *arrays)

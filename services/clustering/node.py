@@ -43,6 +43,14 @@ _STOP = object()
 LISTEN_GRACE = 0.2
 # Queued messages the worker takes at once (their situations logged with one fsync).
 MAX_BATCH = 256
+# Stored percepts per modality below which every situation is a full refit in the service (the
+# paper's procedure), refits beside the worker from there on. It keeps a robot's first scenario
+# exact: 125 situations are 128-129 object percepts on the simulator's frames (perception finds a
+# second segment in a few), and a lower threshold moves their clusters (colour ARI 0.79 against the
+# paper's procedure at the end of one ordering, with 64). The core's default,
+# ModalityConfig.full_below = 300, stays the experiment's path: a full refit costs more the larger
+# the store (docs/clustering.md, "Through the service"), beyond a situation's 10 ms at 100 per second.
+SERVICE_FULL_BELOW = 160
 
 
 class ClusteringNode:
@@ -76,7 +84,7 @@ class ClusteringNode:
         self.max_batch = max(1, int(max_batch))
         self.namespaces = namespaces
         self.repeat_percepts = repeat_percepts
-        self.engine = ClusteringEngine(configs)
+        self.engine = ClusteringEngine(configs or service_configs())
         # The ObjectFeatures indices of the situations whose objects are not numbered 0, 1, ...
         # (the engine numbers them by position); lost on a restart, when positions are published.
         self._indices: dict[str, list[int]] = {}
@@ -317,7 +325,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             help=f"DBSCAN min_samples for {m}; unset, round(ln n) clipped to [2, 2 dim]")
     parser.add_argument("--shape-vfh-weight", type=float, default=ModalityConfig.vfh_weight, metavar="W",
                         help="weight of the VFH against the table-frame size in the shape modality")
+    parser.add_argument("--full-below", type=int, default=SERVICE_FULL_BELOW, metavar="N",
+                        help="below N stored percepts of a modality every situation is a full refit (the "
+                             "paper's procedure); from N on, refits run beside the worker")
     fleet.add_argument(parser)
+
+
+def service_configs(full_below: int = None, **overrides) -> dict:
+    """The service's per-modality settings: the engine's defaults with ``full_below`` lowered to
+    :data:`SERVICE_FULL_BELOW` (``overrides`` as :func:`~.engine.default_configs`)."""
+    return default_configs(full_below=SERVICE_FULL_BELOW if full_below is None else int(full_below), **overrides)
 
 
 def start(session: zenoh.Session, keys: Keys, args: argparse.Namespace, log: logging.Logger) -> ClusteringNode:
@@ -333,7 +350,7 @@ def start(session: zenoh.Session, keys: Keys, args: argparse.Namespace, log: log
         if per:
             overrides[m] = per
     return ClusteringNode(session, keys, log, state_dir=args.state_dir, wait=args.wait,
-                          configs=default_configs(**overrides),
+                          configs=service_configs(getattr(args, "full_below", None), **overrides),
                           repeat_percepts=getattr(args, "repeat_percepts", False),
                           max_pending_bytes=int(getattr(args, "max_pending_mb", 64.0) * 2**20),
                           namespaces=fleet.from_args(args), max_batch=getattr(args, "max_batch", 16))
