@@ -16,10 +16,14 @@ Gaussian noise. One object and one action per situation, so ``n`` stored percept
     .venv/bin/python benchmarks/bench_clustering.py [--sizes 1000 10000 100000] [--situations 30]
     .venv/bin/python benchmarks/bench_clustering.py --ari 20000 [--ari-every 500] [--sized] [--full-below N]
 
-``--ari N`` instead feeds ``N`` situations of separated percepts (``experiments.synthetic``: five
+    .venv/bin/python benchmarks/bench_clustering.py --full-curve 300
+
+``--full-curve N``: the CPU per situation of the core's full refit (every situation below 300 stored
+percepts, the paper's procedure) in blocks of 25 situations. ``--ari N`` instead feeds ``N`` situations of separated percepts (``experiments.synthetic``: five
 shapes, colours and actions) one at a time, as a robot would, and prints the ARI per modality,
 the number of clusters, the model's size and the ms per situation (median, max) every
-``--ari-every`` situations: the clusters must not change with the size of the store.
+``--ari-every`` situations, with the CPU time of the feeding thread (the service's worker): the
+clusters must not change with the size of the store.
 
 Prints, per size: median ms per situation of each strategy and their ratio, the refit time and
 its amortized share. ``full`` at 100k is timed on fewer situations (``--full-situations``).
@@ -74,15 +78,20 @@ def time_situations(engine: ClusteringEngine, shapes, colors, actions, start: in
 
 def ari_over_time(n: int, every: int, sized: bool, seed: int, full_below: int | None = None) -> None:
     """ARI per modality every ``every`` situations of separated percepts, fed one at a time
-    (``full_below``: the modalities' setting, None for the core's default)."""
+    (``full_below``: the modalities' setting, None for the core's default), and the time per
+    situation: wall clock, and the CPU of the calling thread (the service's worker; refits beside it
+    run in their own threads), which holds on a loaded machine."""
     data = separated(n, seed)
     engine = ClusteringEngine(default_configs() if full_below is None else default_configs(full_below=full_below))
     times: list[float] = []
+    cpu: list[float] = []
     print(f"{'situations':>10} " + " ".join(f"{m + ' ARI':>10} {'k':>3}" for m in MODALITIES)
-          + f" {'model':>6} {'ms med':>7} {'ms max':>8}")
+          + f" {'model':>6} {'ms med':>7} {'ms max':>8} {'cpu med':>8} {'cpu p99':>8} {'cpu max':>8}")
+    process0 = time.process_time()
     for i in range(n):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         engine.add_situation(f"s{i}", data.objects(i, sized), data.actions[i])
+        cpu.append(time.thread_time() - c0)
         times.append(time.perf_counter() - t0)
         if (i + 1) % every == 0:
             cells = []
@@ -93,9 +102,30 @@ def ari_over_time(n: int, every: int, sized: bool, seed: int, full_below: int | 
                 cells.append(f"{adjusted_rand_score(data.truth[:i + 1, j], labels):>10.3f} "
                              f"{len(set(engine.labels(m).tolist()) - {-1}):>3}")
             block = np.array(times[-every:]) * 1e3
+            cblock = np.array(cpu[-every:]) * 1e3
             model = engine.modalities["action"]._model.dbscan.n
-            print(f"{i + 1:>10} " + " ".join(cells) + f" {model:>6} {np.median(block):>7.1f} {block.max():>8.1f}",
-                  flush=True)
+            print(f"{i + 1:>10} " + " ".join(cells) + f" {model:>6} {np.median(block):>7.1f} {block.max():>8.1f}"
+                  f" {np.median(cblock):>8.2f} {np.percentile(cblock, 99):>8.1f} {cblock.max():>8.1f}", flush=True)
+    c = np.array(cpu) * 1e3
+    print(f"worker CPU per situation: median {np.median(c):.2f} ms, p99 {np.percentile(c, 99):.1f} ms, "
+          f"max {c.max():.1f} ms, {int((c > 20).sum())} of {n} over 20 ms; the process's CPU (worker and "
+          f"refit threads) {(time.process_time() - process0) / n * 1e3:.2f} ms per situation", flush=True)
+
+
+def full_curve(n: int, seed: int, block: int = 25) -> None:
+    """CPU per situation of the full refit (the core's defaults: every situation below
+    ``full_below`` = 300 is one) by stored percepts, separated percepts with their size."""
+    data = separated(n, seed)
+    engine = ClusteringEngine()
+    cpu = []
+    for i in range(n):
+        t0 = time.process_time()
+        engine.add_situation(f"s{i}", data.objects(i, True), data.actions[i])
+        cpu.append(time.process_time() - t0)
+    cpu = np.array(cpu) * 1e3
+    print(f"{'stored':>9} {'cpu ms median':>14} {'max':>7}")
+    for lo in range(0, n, block):
+        print(f"{lo:>4}-{lo + block:<4} {np.median(cpu[lo:lo + block]):>14.1f} {cpu[lo:lo + block].max():>7.1f}")
 
 
 def main(argv=None) -> int:
@@ -110,9 +140,14 @@ def main(argv=None) -> int:
     parser.add_argument("--ari-every", type=int, default=500, metavar="K", help="with --ari: the ARI every K situations")
     parser.add_argument("--sized", action="store_true", help="--ari: objects carry their size (shape = VFH + size)")
     parser.add_argument("--full-below", type=int, default=None, metavar="N",
-                        help="--ari: full refits below N stored percepts (the service's is "
-                             "services.clustering.node.SERVICE_FULL_BELOW; default: the core's)")
+                        help="--ari: full refits below N stored percepts (unset: the core's 300; the "
+                             "service's is services.clustering.node.SERVICE_FULL_BELOW)")
+    parser.add_argument("--full-curve", type=int, default=None, metavar="N",
+                        help="instead: CPU per situation of the full refit for the first N situations")
     args = parser.parse_args(argv)
+    if args.full_curve:
+        full_curve(args.full_curve, args.seed)
+        return 0
     if args.ari:
         ari_over_time(args.ari, args.ari_every, args.sized, args.seed, args.full_below)
         return 0
