@@ -9,6 +9,11 @@ With ``--namespaces`` one node serves several robots (:mod:`common.namespaces`):
 named ``<namespace>:<situation>`` inside, the pooled lexicon answers at the bare keys
 (``grounding/mappings``, ``grounding/interpret``, ``grounding/updates``) and each robot's own at
 its namespace's keys (:mod:`services.grounding.pooled`).
+
+A situation whose PerceptClusters lists several ``objects`` is learned from the object its words
+best explain (:class:`services.grounding.referential.SceneLearner`, which also re-reads earlier
+scenes as the words get grounded); its log record keeps the objects, so that a restart replays the
+same choices. The scene book (``grounding/interpret?situation=``) is logged and snapshotted too.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from services.grounding.answers import Answers
 from services.grounding.engine import CrossSituationalLearner
 from services.grounding.join import HalfJoin, Slot
 from services.grounding.pooled import PooledLearner
+from services.grounding.referential import SceneLearner
 from services.grounding.referents import resolve
 from services.grounding.scene_book import SceneBook
 from services.grounding.store import GroundingStore
@@ -46,13 +52,32 @@ MAX_INTERPRET_CHARS = 10_000
 MAX_REVISION_JUMP = 100_000
 
 
-def apply_record(learner: CrossSituationalLearner, record: dict, revisions: dict[str, int]) -> None:
-    """Replay one log record into the learner and the per-situation revisions (on recovery)."""
+def scene_fields(objects: list[dict] | None, action: str | None) -> dict:
+    """What a log record keeps of a situation's objects: only a scene of several objects has any
+    (one object is learned from the flat percepts, and its records stay as they were)."""
+    if objects is None or len(objects) < 2:
+        return {}
+    return {"objects": [{"index": int(o["index"]), "percepts": list(o["percepts"])} for o in objects],
+            "action": action}
+
+
+def apply_record(learner: SceneLearner | CrossSituationalLearner, record: dict, revisions: dict[str, int],
+                 scenes: SceneBook | None = None) -> None:
+    """Replay one log record into the learner, the per-situation revisions and the scene book (on
+    recovery). A plain learner replays a log of one-object situations only."""
+    if record["op"] == "scenes":
+        if scenes is not None:
+            for situation, revision, objects, action, namespace, newest in record["entries"]:
+                scenes.record(situation, revision, objects, action, namespace=namespace, newest=newest)
+        return
     revisions[record["situation"]] = int(record.get("revision", 0))
+    scene = {k: record[k] for k in ("objects", "action") if k in record}
     if record["op"] == "learn":
-        learner.partial_fit(record["situation"], record["percepts"], text=record.get("text"), tokens=record.get("tokens"))
+        learner.partial_fit(record["situation"], record["percepts"], text=record.get("text"),
+                            tokens=record.get("tokens"), **scene)
     elif record["op"] == "relabel":
-        learner.relabel(record["situation"], record["percepts"])
+        scene.pop("action", None)  # a relabel's action is among its percepts
+        learner.relabel(record["situation"], record["percepts"], **scene)
     elif record["op"] == "feedback":
         learner.feedback(record["situation"], record["word"], record["percepts"], record["correct"])
     else:
@@ -134,18 +159,25 @@ class GroundingNode:
         # subscriptions can take history and a restart misses no relabel.
         self.revisions: dict[str, int] = {}
         # Each clustered situation's objects, for grounding/interpret?situation= and what a
-        # Feedback's `object` refers to (not kept on disk: after a restart, the scenes clustered since).
+        # Feedback's `object` refers to.
         self.scenes = SceneBook()
 
         learner_class = CrossSituationalLearner if namespaces is None else PooledLearner
 
-        def from_snapshot(snap: dict | None) -> CrossSituationalLearner | PooledLearner:
+        def from_snapshot(snap: dict | None) -> SceneLearner:
             if not snap:
-                return learner_class(mode=mode)
+                self.revisions, self.scenes = {}, SceneBook()
+                return SceneLearner(learner_class(mode=mode))
             self.revisions = {str(k): int(v) for k, v in snap["revisions"].items()}
-            return learner_class.from_state(snap["learner"])
+            # a snapshot written before scenes were kept has neither: the log after it rebuilds them
+            self.scenes = SceneBook.from_state(snap["scene_book"]) if "scene_book" in snap else SceneBook()
+            return SceneLearner.from_state(snap.get("referents"), learner_class.from_state(snap["learner"]))
 
-        self.learner = store.recover(from_snapshot, lambda learner, rec: apply_record(learner, rec, self.revisions))
+        # The referent resolver: a multi-object situation learns and relabels through it; the
+        # learner itself (self.learner) answers everything else.
+        self.referential = store.recover(
+            from_snapshot, lambda learner, rec: apply_record(learner, rec, self.revisions, self.scenes))
+        self.learner = self.referential.learner
         self.lock = threading.Lock()
         self.max_revision = max(self.revisions.values(), default=-1)
         # lexicon -> its current Answers: None the pooled (or only) learner, a namespace its own
@@ -288,14 +320,17 @@ class GroundingNode:
         self._record_scenes(c)
         for situation, percepts in c.relabeled.items():
             pending = self.join.get(situation)
+            objects = c.relabeled_objects.get(situation)
             if self._known(situation):
-                self._relabel(situation, percepts, c.revision)
+                self._relabel(situation, percepts, c.revision, objects)
             elif pending is not None and pending.clusters is not None:
-                self.join.update_clusters(pending, PerceptClusters(situation, c.revision, list(percepts)))
+                action = next((p for p in percepts if p.startswith("action:")), None)
+                self.join.update_clusters(pending, PerceptClusters(situation, c.revision, list(percepts),
+                                                                   objects=objects, action=action))
             else:
                 self.log.warning("relabel of unknown situation %s skipped", situation)
         if self._known(c.situation):
-            self._relabel(c.situation, c.percepts, c.revision)
+            self._relabel(c.situation, c.percepts, c.revision, c.objects)
         else:
             slot, _ = self.join.add_clusters(c, time.monotonic())
             self._try_join(c.situation, slot)
@@ -304,35 +339,44 @@ class GroundingNode:
             self._publish(c.situation)
 
     def _record_scenes(self, c: PerceptClusters) -> None:
+        """Keep the message's scenes in the book, and log what changed it (replayed on restart)."""
         ns = None if self.namespaces is None else fleet.split(c.situation)[0]
+        entries = []
         for situation, objects in c.relabeled_objects.items():
             action = next((p for p in c.relabeled.get(situation, []) if p.startswith("action:")), None)
-            self.scenes.record(situation, c.revision, objects, action, newest=False)
-        self.scenes.record(c.situation, c.revision, c.objects, c.action, namespace=ns)
+            entries.append([situation, c.revision, objects, action, None, False])
+        entries.append([c.situation, c.revision, c.objects, c.action, ns, True])
+        changed = [e for e in entries if self.scenes.record(e[0], e[1], e[2], e[3], namespace=e[4], newest=e[5])]
+        if changed:
+            self.store.append({"op": "scenes", "entries": changed})
 
     def _try_join(self, situation: str, slot: Slot) -> None:
         if slot.utterance is None or slot.clusters is None or situation not in self.join:
             return
         self.join.pop(situation)
         u, c = slot.utterance, slot.clusters
+        scene = scene_fields(c.objects, c.action)
         with self.lock:
-            learned = self.learner.partial_fit(situation, c.percepts, text=u.text, tokens=u.tokens)
+            learned = self.referential.partial_fit(situation, c.percepts, text=u.text, tokens=u.tokens, **scene)
         if not learned:
             return
         self.store.append({"op": "learn", "situation": situation, "text": u.text, "tokens": u.tokens,
-                           "percepts": list(c.percepts), "revision": c.revision})
+                           "percepts": list(c.percepts), "revision": c.revision, **scene})
         self.revisions[situation] = c.revision
         self._after_change()
         self._publish(situation)
         self.log.info("learned %s (%d situations)", situation, self.learner.n_situations)
 
-    def _relabel(self, situation: str, percepts: list[str], revision: int) -> None:
+    def _relabel(self, situation: str, percepts: list[str], revision: int, objects: list[dict] | None = None) -> None:
         if revision <= self.revisions.get(situation, -1):
             return  # stale: this situation already has percepts from a later clustering run
+        scene = scene_fields(objects, None)
+        scene.pop("action", None)
         with self.lock:
-            changed = self.learner.relabel(situation, percepts)
+            changed = self.referential.relabel(situation, percepts, **scene)
         self.revisions[situation] = revision
-        self.store.append({"op": "relabel", "situation": situation, "percepts": list(percepts), "revision": revision})
+        self.store.append({"op": "relabel", "situation": situation, "percepts": list(percepts), "revision": revision,
+                           **scene})
         if changed:
             self._after_change()
 
@@ -493,7 +537,8 @@ class GroundingNode:
         self.store.close()
 
     def _snapshot(self) -> dict:
-        return {"learner": self.learner.get_state(), "revisions": dict(self.revisions)}
+        return {"learner": self.learner.get_state(), "revisions": dict(self.revisions),
+                "referents": self.referential.get_state(), "scene_book": self.scenes.get_state()}
 
 
 def _qualified(msg, namespace: str):

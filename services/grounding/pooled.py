@@ -85,6 +85,11 @@ class PooledLearner:
         """The percepts the qualified ``situation`` has now (None when unknown)."""
         return self.pooled.percepts_of(situation)
 
+    def interpret(self, text: str | None = None, tokens: Sequence[str] | None = None) -> dict:
+        """An instruction grounded with the pooled lexicon (what resolves a robot's scenes'
+        referents before they are learned: the fleet's knowledge, not the robot's alone)."""
+        return self.pooled.interpret(text=text, tokens=tokens)
+
     def take_changed(self) -> set[str]:
         """The namespaces changed since the last call, and forget them."""
         out, self.changed = self.changed, set()

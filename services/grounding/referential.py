@@ -13,8 +13,12 @@ relabels the learner's record of those whose object changed (``relabel`` updates
 situation's counts), so that the early scenes, learned from the union, are re-read once the words
 are grounded.
 
-A situation with at most one object is passed through untouched (its flat percepts, as given),
-so one-object scenes learn exactly as without this wrapper.
+A situation with at most one object is passed through untouched (its flat percepts, as given)
+and not kept, so one-object scenes learn exactly as without this wrapper and cost it nothing.
+
+Its choices depend only on the learner's state and on the order of the calls, so replaying the
+same calls (the grounding service's situation log) from the same state (:meth:`SceneLearner.get_state`
+beside the learner's) makes the same choices.
 """
 from __future__ import annotations
 
@@ -41,7 +45,8 @@ class SceneLearner:
 
     Parameters
     ----------
-    learner : CrossSituationalLearner
+    learner : CrossSituationalLearner or PooledLearner
+        Anything with ``partial_fit``, ``relabel``, ``interpret``, ``mappings`` and ``in``.
     min_confidence : float
         A referent is learned from alone when its confidence (best minus second best object
         score, :mod:`services.grounding.referents`) reaches this; below, the union.
@@ -56,7 +61,7 @@ class SceneLearner:
         self.min_confidence = float(min_confidence)
         self.revisit_every = int(revisit)
         self.resolve = bool(resolve)
-        self.scenes: dict[str, Scene] = {}
+        self.scenes: dict[str, Scene] = {}  # the multi-object situations learned
         self._since = 0
 
     def _choose(self, scene: Scene) -> int | None:
@@ -80,18 +85,22 @@ class SceneLearner:
         """Learn one situation (``objects``/``action``: contract v2's PerceptClusters fields; None
         for a version-1 message, learned from ``percepts``). Returns False for a repeat."""
         situation = str(situation)
-        if situation in self.scenes:
+        if situation in self.learner:
             return False
-        scene = Scene(list(percepts), [dict(o) for o in objects] if objects is not None else None, action, text,
-                      list(tokens) if tokens is not None else None)
-        scene.chosen = self._choose(scene)
-        learned = self.learner.partial_fit(situation, self._learned(scene), text=text, tokens=tokens)
-        if learned:
+        scene = None
+        if objects is not None and len(objects) > 1:
+            scene = Scene(list(percepts), [dict(o) for o in objects], action, text,
+                          list(tokens) if tokens is not None else None)
+            scene.chosen = self._choose(scene)
+        if not self.learner.partial_fit(situation, percepts if scene is None else self._learned(scene),
+                                        text=text, tokens=tokens):
+            return False
+        if scene is not None:
             self.scenes[situation] = scene
-            self._since += 1
-            if self.revisit_every and self._since >= self.revisit_every:
-                self.revisit()
-        return learned
+        self._since += 1
+        if self.revisit_every and self._since >= self.revisit_every:
+            self.revisit()
+        return True
 
     def relabel(self, situation: str, percepts: Sequence[str], objects: Sequence[dict] | None = None) -> bool:
         """An earlier situation's new percepts (and objects, when the message has them)."""
@@ -119,9 +128,33 @@ class SceneLearner:
             self.learner.relabel(sid, self._learned(self.scenes[sid]))
         return len(changed)
 
+    def get_state(self) -> dict:
+        """The wrapper's own state as plain msgpack-able types (the learner's is its own)."""
+        return {"min_confidence": self.min_confidence, "revisit": self.revisit_every, "resolve": self.resolve,
+                "since": self._since,
+                "scenes": [[sid, s.percepts, s.objects, s.action, s.text, s.tokens, s.chosen]
+                           for sid, s in self.scenes.items()]}
+
+    @classmethod
+    def from_state(cls, state: dict | None, learner, **params) -> SceneLearner:
+        """A wrapper around ``learner`` from :meth:`get_state` (None: a new one made with ``params``,
+        for a learner whose state predates the wrapper's)."""
+        if state is None:
+            return cls(learner, **params)
+        self = cls(learner, min_confidence=state["min_confidence"], revisit=state["revisit"], resolve=state["resolve"])
+        self._since = int(state["since"])
+        self.scenes = {str(sid): Scene(list(p), [dict(o) for o in objs] if objs is not None else None, action, text,
+                                       list(tokens) if tokens is not None else None,
+                                       None if chosen is None else int(chosen))
+                       for sid, p, objs, action, text, tokens, chosen in state["scenes"]}
+        return self
+
     # The rest of the learner's interface, read through.
     def mappings(self) -> dict:
         return self.learner.mappings()
 
     def interpret(self, text: str | None = None, tokens: Sequence[str] | None = None) -> dict:
         return self.learner.interpret(text=text, tokens=tokens)
+
+    def feedback(self, situation: str, word: str, percepts: Sequence[str], correct: bool) -> bool:
+        return self.learner.feedback(situation, word, percepts, correct)

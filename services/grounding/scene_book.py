@@ -6,6 +6,9 @@ most recent situations, each with the clustering revision they came from, so tha
 changes nothing, and which situation was clustered last (``latest``), overall and per namespace.
 The book is written by one thread (the grounding worker) and read by query threads: a situation's
 entry is replaced whole, never changed in place.
+
+The grounding service keeps it across restarts: it logs every :meth:`SceneBook.record` that changed
+the book (replayed in order, they give the same book) and snapshots :meth:`SceneBook.get_state`.
 """
 from __future__ import annotations
 
@@ -59,6 +62,22 @@ class SceneBook:
             for ns in [ns for ns, s in self._latest.items() if s == old]:
                 del self._latest[ns]
         return True
+
+    def get_state(self) -> dict:
+        """The book as plain msgpack-able types: its entries oldest first and the latest per namespace."""
+        return {"max_scenes": self.max_scenes,
+                "scenes": [[sid, rev, objects, action] for sid, (rev, objects, action) in self._scenes.items()],
+                "latest": [[ns, sid] for ns, sid in self._latest.items()]}
+
+    @classmethod
+    def from_state(cls, state: dict) -> SceneBook:
+        """A book from :meth:`get_state`."""
+        self = cls(state["max_scenes"])
+        for sid, rev, objects, action in state["scenes"]:
+            self._scenes[str(sid)] = (int(rev), [{"index": int(o["index"]), "percepts": list(o["percepts"])}
+                                                 for o in objects], action)
+        self._latest = {ns: str(sid) for ns, sid in state["latest"]}
+        return self
 
     def latest(self, namespace: str | None = None) -> str | None:
         """The situation clustered last (in ``namespace``; None: any), or None."""
