@@ -223,3 +223,28 @@ def listen_robot(session: zenoh.Session, keys: Keys) -> tuple[dict[str, list], l
         return cb
 
     return got, [session.declare_subscriber(getattr(keys, k), on(k)) for k in got]
+
+
+def synthetic_scene_features(scenario, seed: int = 0) -> list:
+    """Per situation of a multi-object ``scenario``, ``SituationFeatures`` whose objects' features
+    are drawn around each object's true shape, colour and action (well separated, like a perfect
+    perception's), listed in a random order (``object_truth``: which scene object each one is)."""
+    from experiments.features import SituationFeatures
+    from services.simulator.scenario import COLORS, SHAPES
+    from services.simulator.trajectories import ACTIONS
+
+    rng = np.random.default_rng(seed)
+    vfh = {s: rng.dirichlet(np.full(308, 0.3)) for s in SHAPES}
+    extent = {s: rng.uniform(0.03, 0.25, 3) for s in SHAPES}
+    color = {c: rng.dirichlet(np.full(40, 0.3)) for c in COLORS}
+    action = {a: rng.normal(0, 1, 30) for a in ACTIONS}
+    out = []
+    for sit in scenario:
+        objs = [(sit.shape, sit.color)] + list(sit.others)
+        order = rng.permutation(len(objs))  # perception lists objects by size, not target first
+        found = [(rng.dirichlet(vfh[objs[k][0]] * 3000 + 1e-3).astype(np.float32),
+                  rng.dirichlet(color[objs[k][1]] * 2000 + 1e-3).astype(np.float32),
+                  (extent[objs[k][0]] * rng.uniform(0.97, 1.03, 3)).astype(np.float32)) for k in order]
+        out.append(SituationFeatures(sit.situation, found, (action[sit.action] + rng.normal(0, 0.02, 30)).astype(np.float32),
+                                     3, object_truth=[int(k) for k in order]))
+    return out

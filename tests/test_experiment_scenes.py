@@ -11,31 +11,13 @@ import numpy as np
 from experiments import scenes
 from experiments.features import SituationFeatures
 from experiments.paper import orderings, summarize, ExperimentResult
-from services.simulator.scenario import COLORS, SHAPES, Scenario
-from services.simulator.trajectories import ACTIONS
-
-
-def _synthetic(scenario: Scenario, seed: int = 0) -> list[SituationFeatures]:
-    rng = np.random.default_rng(seed)
-    vfh = {s: rng.dirichlet(np.full(308, 0.3)) for s in SHAPES}
-    extent = {s: rng.uniform(0.03, 0.25, 3) for s in SHAPES}
-    color = {c: rng.dirichlet(np.full(40, 0.3)) for c in COLORS}
-    action = {a: rng.normal(0, 1, 30) for a in ACTIONS}
-    out = []
-    for sit in scenario:
-        objs = [(sit.shape, sit.color)] + list(sit.others)
-        order = rng.permutation(len(objs))  # perception lists objects by size, not target first
-        found = [(rng.dirichlet(vfh[objs[k][0]] * 3000 + 1e-3).astype(np.float32),
-                  rng.dirichlet(color[objs[k][1]] * 2000 + 1e-3).astype(np.float32),
-                  (extent[objs[k][0]] * rng.uniform(0.97, 1.03, 3)).astype(np.float32)) for k in order]
-        out.append(SituationFeatures(sit.situation, found, (action[sit.action] + rng.normal(0, 0.02, 30)).astype(np.float32),
-                                     3, object_truth=[int(k) for k in order]))
-    return out
+from services.simulator.scenario import Scenario
+from conftest import synthetic_scene_features
 
 
 def test_scenes_experiment_learns_resolves_and_summarizes():
     scenario = Scenario(0, objects=3, count=160)
-    features = _synthetic(scenario)
+    features = synthetic_scene_features(scenario)
     lexicon = Scenario(0).lexicon()
     fresh = scenes.novel_scenes(scenario, range(140), range(140, 160))
     assert fresh == list(range(140, 160)), "with random other objects every new scene is new"

@@ -82,3 +82,18 @@ def test_bad_scenes_are_refused():
     for bad in ({"objects": 0}, {"objects": 5}, {"objects": 1, "count": 10}, {"objects": 2, "count": 0}):
         with pytest.raises(ValueError):
             Scenario(0, **bad)
+
+
+def test_simulate_objects_option_makes_the_scenario_it_names():
+    import argparse
+
+    from services.simulator.robot import add_arguments, scenario_of
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert scenario_of(parser.parse_args([])) == Scenario(0)
+    three = scenario_of(parser.parse_args(["--objects", "3", "--seed", "2"]))
+    assert (three.objects, three.seed, len(three)) == (3, 2, 125) and len(three[0].others) == 2
+    assert len(scenario_of(parser.parse_args(["--objects", "2", "--start", "200", "--count", "50"]))) == 250
+    with pytest.raises(ValueError, match="objects"):
+        scenario_of(parser.parse_args(["--objects", "5"]))

@@ -26,11 +26,11 @@ def run(name: str, args: argparse.Namespace) -> int:
 
     from common.runtime import configure_logging
     from services.simulator.bag import write_bag
-    from services.simulator.scenario import Scenario
+    from services.simulator.robot import scenario_of
 
     log = configure_logging("simulator", args.log_level)
-    scenario = Scenario(args.seed)
     try:
+        scenario = scenario_of(args)
         if not 0 <= args.start < len(scenario) or (args.count is not None and args.count < 1):
             raise ValueError(f"--start must be in 0..{len(scenario) - 1} and --count >= 1")
         counts = write_bag(args.bag, scenario, args.start, args.count, t0=time.time(), distro=args.bag_distro, log=log)

@@ -120,6 +120,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_connection_arguments(parser)
     parser.add_argument("--seed", type=int, default=0, help="scenario seed: order, scenes, trajectories, sentences")
     parser.add_argument("--pace", type=float, default=1.0, metavar="S", help="seconds between situations")
+    parser.add_argument("--objects", type=int, default=1, metavar="K",
+                        help="objects side by side on the table in every scene, 1 to 4; the instruction names one "
+                             "(1: the paper's 125 situations; more: as many situations as --start + --count ask, "
+                             "at least 125)")
     parser.add_argument("--start", type=int, default=0, help="first situation index")
     parser.add_argument("--count", type=int, default=None, help="number of situations (when not given: all from --start on)")
     parser.add_argument("--chunk-seconds", type=float, default=1.0, help="seconds of joint stream per robot/joints message")
@@ -130,6 +134,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="least severe log lines written")
 
 
+def scenario_of(args: argparse.Namespace) -> Scenario:
+    """The scenario ``--seed``, ``--objects``, ``--start`` and ``--count`` ask for (ValueError when
+    they do not make one)."""
+    if args.objects == 1:
+        return Scenario(args.seed)
+    count = None if args.count is None else max(1, args.start + args.count)
+    return Scenario(args.seed, objects=args.objects, count=max(125, count or 0))
+
+
 def main_with_args(args: argparse.Namespace) -> int:
     """Run the simulated robot; exits 0 when the scenario is published or on SIGINT/SIGTERM."""
     log = configure_logging(NAME, args.log_level)
@@ -137,7 +150,7 @@ def main_with_args(args: argparse.Namespace) -> int:
     try:
         keys = Keys(args.namespace)
         conf = session_config(args)
-        scenario = Scenario(args.seed)
+        scenario = scenario_of(args)
         if not 0 <= args.start < len(scenario):
             raise ValueError(f"--start must be in 0..{len(scenario) - 1}")
         if args.count is not None and args.count < 1:
