@@ -167,8 +167,10 @@ def save_features(path, seed: int, features: Sequence[SituationFeatures], use_ma
         perceive_seconds=np.array([f.perceive_seconds for f in features]))
 
 
-def load_features(path, seed: int, use_marks: bool = True, objects: int = 1) -> list[SituationFeatures]:
-    """Features saved by :func:`save_features` for the same seed, objects per scene, action split and code.
+def load_features(path, seed: int, use_marks: bool = True, objects: int = 1,
+                  any_code: bool = False) -> list[SituationFeatures]:
+    """Features saved by :func:`save_features` for the same seed, objects per scene, action split and
+    code (``any_code``: of whatever code made them, for replaying the very features an earlier run used).
 
     Raises
     ------
@@ -185,7 +187,7 @@ def load_features(path, seed: int, use_marks: bool = True, objects: int = 1) -> 
             raise ValueError(f"{path}: actions split {'by marks' if z['use_marks'] else 'automatically'}; "
                              f"asked for the other split")
         code = str(z["code"]) if "code" in z.files else "unrecorded"
-        if code != features_code_digest():
+        if code != features_code_digest() and not any_code:
             raise ValueError(f"{path}: features of code {code}, not of this code ({features_code_digest()})")
         found: list[list] = [[] for _ in z["situation"]]
         truth: list[list[int]] = [[] for _ in z["situation"]]
