@@ -84,3 +84,31 @@ def test_a_relabel_keeps_the_chosen_object():
     assert learner.relabel(sid, flat, moved)
     assert set(learner.learner._situations[sid].percepts) == {
         learner.learner._percept(p) for p in moved[target]["percepts"] + [action]}
+
+
+def test_state_round_trip_continues_exactly_as_without_it():
+    import msgpack
+
+    from services.grounding.scene_book import SceneBook
+
+    scenes = _scenes(3, n=120)
+    straight = SceneLearner(CrossSituationalLearner())
+    _learn(straight, scenes)
+    first = SceneLearner(CrossSituationalLearner())
+    _learn(first, scenes[:70])  # a revisit is due at 75: the count towards it is part of the state
+    state = msgpack.unpackb(msgpack.packb({"learner": first.learner.get_state(), "referents": first.get_state()}),
+                            strict_map_key=False)
+    resumed = SceneLearner.from_state(state["referents"], CrossSituationalLearner.from_state(state["learner"]))
+    _learn(resumed, scenes[70:])
+    assert resumed.mappings() == straight.mappings()
+    assert {s: v.chosen for s, v in resumed.scenes.items()} == {s: v.chosen for s, v in straight.scenes.items()}
+    assert SceneLearner.from_state(None, CrossSituationalLearner()).scenes == {}
+
+    book = SceneBook(max_scenes=3)
+    for i, (sid, objects, action, _, _) in enumerate(scenes[:5]):
+        book.record(sid, i + 1, objects, action, namespace="ns" if i % 2 else None)
+    book.record(scenes[3][0], 9, scenes[0][1], None, newest=False)
+    again = SceneBook.from_state(msgpack.unpackb(msgpack.packb(book.get_state()), strict_map_key=False))
+    assert again.get_state() == book.get_state() and again.latest() == book.latest() == scenes[4][0]
+    assert again.latest("ns") == scenes[3][0] and again.objects(scenes[3][0]) == book.objects(scenes[3][0])
+    assert scenes[0][0] not in again and len(again) == 3
