@@ -15,7 +15,7 @@ from the PerceptClusters the run published); ``--compare`` also runs the experim
 (:func:`experiments.scenes.run_scenes`, ``SceneLearner``) in-process on the same ordering.
 
     nice .venv/bin/python benchmarks/service_scenes.py --features CACHE/features-seed0x3n350-....npz \\
-        [--objects 3] [--situations 250] [--orderings 0 1 2] [--compare] [--out DIR]
+        [--objects 3] [--situations 250] [--orderings 0 1 2] [--compare] [--union] [--out DIR]
 
 Prints one JSON line per ordering: correct and false mappings through the service, and the core's.
 """
@@ -42,6 +42,7 @@ from experiments.features import load_features  # noqa: E402
 from experiments.paper import orderings  # noqa: E402
 from experiments.scenes import _Percepts, run_scenes  # noqa: E402
 from experiments.scoring import majority_concepts, score_mappings  # noqa: E402
+from services.grounding.engine import CrossSituationalLearner  # noqa: E402
 from services.simulator.scenario import Scenario  # noqa: E402
 
 BLOCK = zenoh.CongestionControl.BLOCK
@@ -109,14 +110,33 @@ def score(scenario: Scenario, features: dict, order: list[int], clusters: list[P
     return score_mappings(mappings, majority_concepts(*state.items(learned, features)), lexicon)
 
 
+def union_learner(scenario: Scenario, clusters: list[PerceptClusters]) -> CrossSituationalLearner:
+    """The plain learner fed the same PerceptClusters' flat percepts (the union of the objects'):
+    what the service learned before it resolved referents."""
+    learner = CrossSituationalLearner()
+    texts = {s.situation: s.text for s in scenario}
+    for c in clusters:
+        for sid, percepts in c.relabeled.items():
+            learner.relabel(sid, percepts)
+        if c.situation in learner:
+            learner.relabel(c.situation, c.percepts)
+        else:
+            learner.partial_fit(c.situation, c.percepts, text=texts[c.situation])
+    return learner
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--features", required=True, help="a features file of the experiment (.npz)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--objects", type=int, default=3)
     ap.add_argument("--situations", type=int, default=250)
-    ap.add_argument("--orderings", type=int, nargs="+", default=[0], help="which of the experiment's orderings")
+    ap.add_argument("--orderings", type=int, nargs="+", default=[0],
+                    help="which of the experiment's orderings (-1: the scenario's own order, as the demo plays it)")
     ap.add_argument("--compare", action="store_true", help="also the experiment's core on the same ordering")
+    ap.add_argument("--union", action="store_true",
+                    help="also the plain learner on the flat percepts the run published (and whether the service's "
+                         "lexicon is the same)")
     ap.add_argument("--out", default=None, help="run directories (logs, state); default a temporary one")
     args = ap.parse_args(argv)
     features_list = load_features(args.features, args.seed, objects=args.objects, any_code=True)
@@ -124,9 +144,10 @@ def main(argv: list[str] | None = None) -> int:
     features = {f.situation: f for f in features_list}
     lexicon = Scenario(args.seed).lexicon()
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="service-scenes-"))
-    every = orderings(max(args.orderings) + 1, args.seed, args.situations)
+    n = args.situations if args.objects > 1 else len(scenario)
+    every = orderings(max(args.orderings) + 1, args.seed, n)
     for k in args.orderings:
-        order = every[k]
+        order = every[k] if k >= 0 else list(range(n))
         run = play(scenario, features, order, out / f"ordering{k}")
         correct, false = score(scenario, features, order, run["clusters"], run["mappings"], lexicon)
         line = {"ordering": k, "situations": run["mappings"]["situations"], "correct": correct, "false": false,
@@ -134,6 +155,14 @@ def main(argv: list[str] | None = None) -> int:
         if args.compare:
             core = run_scenes(scenario, features_list, order, lexicon).splits["proposed"]["all"]
             line.update(core_correct=core.correct_mappings, core_false=core.false_mappings)
+        if args.union:
+            union = union_learner(scenario, run["clusters"]).mappings()
+            line["union_correct"], line["union_false"] = score(scenario, features, order, run["clusters"], union,
+                                                               lexicon)
+            line["same_lexicon_as_union"] = ({w: e["percept"] for w, e in union["words"].items()} ==
+                                             {w: e["percept"] for w, e in run["mappings"]["words"].items()}
+                                             and union["auxiliary"] == run["mappings"]["auxiliary"])
+            line["scenes_of_several_objects"] = sum(len(c.objects or []) > 1 for c in run["clusters"])
         print(json.dumps(line), flush=True)
     return 0
 
