@@ -169,7 +169,7 @@ class GroundingNode:
                 self.revisions, self.scenes = {}, SceneBook()
                 return SceneLearner(learner_class(mode=mode))
             self.revisions = {str(k): int(v) for k, v in snap["revisions"].items()}
-            # a snapshot written before scenes were kept has neither: the log after it rebuilds them
+            # a snapshot without them (an older state directory): an empty book, a fresh wrapper
             self.scenes = SceneBook.from_state(snap["scene_book"]) if "scene_book" in snap else SceneBook()
             return SceneLearner.from_state(snap.get("referents"), learner_class.from_state(snap["learner"]))
 
