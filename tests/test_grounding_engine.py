@@ -321,11 +321,13 @@ def test_a_view_is_a_snapshot_that_later_learning_leaves_alone():
     assert learner.interpret(text=texts[0]) != then[texts[0]] or learner.mappings() != mappings
 
 
-def test_a_relabel_of_a_large_share_realigns_every_situation(monkeypatch):
+@pytest.mark.parametrize("minimum", [5, 6])
+def test_a_relabel_of_a_large_share_realigns_every_situation(monkeypatch, minimum):
     """Few relabeled situations: only they are re-aligned before the next is learned; at least
-    ``realign_all_share`` of the learned ones (a reorganisation of the percepts): all of them."""
+    ``realign_all_share`` of the learned ones and at least ``realign_all_min`` (a reorganisation
+    of the percepts): all of them."""
     situations = list(V.scenario(1))[:41]
-    learner = CrossSituationalLearner(realign_passes=2, realign_all_share=0.1)
+    learner = CrossSituationalLearner(realign_passes=2, realign_all_share=0.1, realign_all_min=minimum)
     for i, (combo, sentence) in enumerate(situations[:40]):
         learner.partial_fit(f"s{i}", V.perfect_percepts(combo), text=sentence.text)
     strategy = learner._strategy
@@ -348,8 +350,11 @@ def test_a_relabel_of_a_large_share_realigns_every_situation(monkeypatch):
     few = relabel_then_learn([3, 7, 11], 0)   # 3 of 40: below a tenth
     assert sorted(few) == sorted(["s3", "s7", "s11"] * 3)   # the relabel itself, then two passes
     many = relabel_then_learn(list(range(20, 25)), 1)   # 5 of 41: at least a tenth
-    assert sorted(set(many)) == sorted(learner._situations.keys() - {"n1"})
-    assert len(many) == 5 + 2 * 41
+    if minimum <= 5:
+        assert sorted(set(many)) == sorted(learner._situations.keys() - {"n1"})
+        assert len(many) == 5 + 2 * 41
+    else:   # a tenth, but fewer than realign_all_min: only they
+        assert sorted(many) == sorted([f"s{i}" for i in range(20, 25)] * 3)
 
 
 def test_state_without_the_whole_store_realignment_continues_without_it():
@@ -357,6 +362,6 @@ def test_state_without_the_whole_store_realignment_continues_without_it():
     for i, (combo, sentence) in enumerate(list(V.scenario(0))[:30]):
         learner.partial_fit(f"s{i}", V.perfect_percepts(combo), text=sentence.text)
     state = learner.get_state()
-    del state["params"]["realign_all_share"]
+    del state["params"]["realign_all_share"], state["params"]["realign_all_min"]
     assert CrossSituationalLearner.from_state(state).params["realign_all_share"] == float("inf")
     assert CrossSituationalLearner.from_state(learner.get_state()).params["realign_all_share"] == 0.1

@@ -87,4 +87,5 @@ def params_of(state: dict) -> tuple[str, dict]:
         params["null_word"] = 0.0
     # Learned before the whole-store re-alignment existed: continue as it learned.
     params.setdefault("realign_all_share", float("inf"))
+    params.setdefault("realign_all_min", 0)
     return state["mode"], params

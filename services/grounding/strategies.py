@@ -198,7 +198,8 @@ class RefinedStrategy(Strategy):
 
     def before_learning(self, situations: dict[str, SituationRecord]) -> bool:
         """Re-align the situations relabeled since the last situation learned; every situation
-        when they are at least ``realign_all_share`` of those learned.
+        when they are at least ``realign_all_share`` of those learned and at least
+        ``realign_all_min`` in number.
 
         A relabel that large is a reorganisation of the percepts (a cluster split or merged
         across much of what was learned), and the situations it left alone were aligned against
@@ -213,7 +214,8 @@ class RefinedStrategy(Strategy):
         if not self.stale:
             return False
         names = list(self.stale)
-        if len(names) >= float(self.params["realign_all_share"]) * len(situations):
+        if (len(names) >= int(self.params["realign_all_min"])
+                and len(names) >= float(self.params["realign_all_share"]) * len(situations)):
             names = list(situations)
         self.stale.clear()
         for _ in range(int(self.params["realign_passes"])):
