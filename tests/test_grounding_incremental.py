@@ -110,9 +110,9 @@ def assert_same(a: CrossSituationalLearner, b: CrossSituationalLearner, step: in
 @pytest.mark.parametrize("seed,every,share", [(0, 1, 0.1), (1, 5, 0.1), (2, 3, 0.0)])
 def test_incremental_passes_match_a_recompute_after_every_situation(seed, every, share):
     n = 300
-    live = CrossSituationalLearner(realign_all_share=share, realign_all_min=0 if share == 0 else 20)
+    live = CrossSituationalLearner(realign_all_share=share, realign_all_min=0 if share == 0 else 8)
     reference = from_scratch(CrossSituationalLearner(realign_all_share=share,
-                                                     realign_all_min=0 if share == 0 else 20))
+                                                     realign_all_min=0 if share == 0 else 8))
     restored = None
     sits = list(stream(seed, n))
     one_shots = senses = 0

@@ -79,7 +79,7 @@ DEFAULTS: dict[str, dict] = {
         "null_word": 1.0,
         "realign_passes": 3,
         "realign_all_share": 0.1,
-        "realign_all_min": 20,
+        "realign_all_min": 8,
         "one_shot_max": 2,
         "sense_min_count": 2,
     },
@@ -139,12 +139,13 @@ class CrossSituationalLearner:
         replaced). Measured on scenario seed 112 (docs/grounding.md): one ordering of ten, after a
         relabel of 46 of 62 situations, ended with the three toy-car synonyms judged
         non-referential without it (42 of 45; 45 with it). Above 1 disables it.
-    realign_all_min : int, default 20
+    realign_all_min : int, default 8
         Refined mode: the whole-store re-alignment also needs at least this many relabeled
         situations. Early on almost any relabel is a tenth of the store, and re-aligning every
         situation that often while the alignments are young entrenches an early co-occurrence:
         with the paper vocabulary on seed 0, ordering 9, 16 whole-store re-alignments in the
-        first 35 situations put "carton" on red (44 of 45 without the bound, 45 with it).
+        first 35 situations put "carton" on red (44 of 45 without the bound, 45 with it; a
+        bound of 20 leaves another ordering at 44). Chosen on that vocabulary and seed 112.
     one_shot_max : int, default 2
         Refined mode: a word heard at most this many times is grounded by mutual exclusivity
         (:mod:`services.grounding.one_shot`) instead of by its evidence: in the percept its
