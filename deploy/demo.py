@@ -111,9 +111,10 @@ class ScenarioDriver:
             for p in probes:
                 p.undeclare()
 
-    def publish_situation(self, index: int) -> None:
+    def publish_situation(self, index: int, utterance: bool = True) -> None:
         """What the robot's sensors and speech front end give for situation ``index``: its camera
-        frame, its instruction and its joint stream (as :class:`SimulatedRobot` publishes them).
+        frame, its instruction (unless not ``utterance``: a scene seen, nothing said) and its joint
+        stream (as :class:`SimulatedRobot` publishes them).
 
         Publishing the same situation again puts the very same payloads again, stamps included,
         and each joint chunk under its ``seq``: the actions service keeps the first chunk of each
@@ -125,9 +126,10 @@ class ScenarioDriver:
             now = time.time()
             self._payloads = (index, encode(sit.cloud_message(stamp=now)), encode(sit.utterance_message()),
                               [encode(chunk) for chunk in sit.joint_messages(self.chunk_seconds, t0=now)])
-        _, cloud, utterance, chunks = self._payloads
+        _, cloud, utterance_payload, chunks = self._payloads
         self._cloud.put(cloud)
-        self._utterance.put(utterance)
+        if utterance:
+            self._utterance.put(utterance_payload)
         for chunk in chunks:
             self._joints.put(chunk)
 
@@ -339,7 +341,13 @@ def print_report(result: dict, figures: list[Path], summary: Path) -> None:
 # -- the command -------------------------------------------------------------------------------------
 
 def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--situations", type=int, default=125, metavar="N", help="situations to play (125: all)")
+    parser.add_argument("--situations", type=int, default=None, metavar="N",
+                        help="situations to play (when not given: the 125 of one object, 250 with --objects > 1)")
+    parser.add_argument("--objects", type=int, default=1, metavar="K",
+                        help="objects side by side on the table in every scene, 1 to 4; the instruction names one")
+    parser.add_argument("--new-scenes", type=int, default=25, metavar="M",
+                        help="with --objects > 1: scenes seen after learning, nothing said, whose instructions "
+                             "grounding/interpret resolves")
     parser.add_argument("--seed", type=int, default=0, help="scenario seed")
     parser.add_argument("--listen", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
                         help="the embedded router's endpoint")
@@ -364,8 +372,16 @@ def run(name: str, args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     stop = stop_on_signals()
-    scenario = Scenario(args.seed)
-    n = max(1, min(args.situations, len(scenario)))
+    if not 1 <= args.objects <= 4 or args.new_scenes < 0:
+        print("groundling demo: --objects must be 1 to 4 and --new-scenes >= 0", file=sys.stderr)
+        return 2
+    scenes = args.objects > 1
+    if not scenes:
+        scenario = Scenario(args.seed)
+        n = max(1, min(args.situations or len(scenario), len(scenario)))
+    else:  # the situations to learn, then candidates for the new scenes
+        n = max(1, args.situations or 250)
+        scenario = Scenario(args.seed, objects=args.objects, count=n + 4 * args.new_scenes)
     say = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr, flush=True))
     say(f"starting the router on {args.listen} and the services (logs in {out / 'run'}) ...")
     stack = Stack("one-host", listen=[args.listen], run_dir=out / "run", state_dir=out / "run" / "state")
@@ -397,6 +413,11 @@ def run(name: str, args: argparse.Namespace) -> int:
                         lexicon.setdefault(unit, concept)
                 truth = Truth({s.situation: s.truth for s in played}, lexicon)
                 view_subs = subscribe(session, keys, StackView(recording, truth=truth))
+            listener = None
+            if scenes:
+                from deploy.demo_scenes import SceneListener
+
+                listener = SceneListener(session, keys)
             driver = ScenarioDriver(session, keys, scenario, timeout=args.timeout)
             t0 = time.monotonic()
 
@@ -407,13 +428,27 @@ def run(name: str, args: argparse.Namespace) -> int:
             say(f"playing {n} situations of the simulated robot (seed {args.seed}) ...")
             try:
                 report = driver.run(range(n), stop, on_situation=progress)
+                mappings = query_mappings(session, keys)
+                new = []
+                if scenes and not stop.is_set():
+                    from deploy.demo_scenes import play_new_scenes
+                    from experiments.scenes import novel_scenes
+
+                    new = novel_scenes(scenario, range(n), range(n, len(scenario)))[:args.new_scenes]
+                    say(f"showing {len(new)} new scenes, nothing said ...")
+                    new = play_new_scenes(driver, listener, new, args.timeout, stop)
             finally:
                 driver.close()
             if stop.is_set():
                 say("interrupted")
                 return 130
-            mappings = query_mappings(session, keys)
-            result = evaluate(session, keys, scenario, report, mappings)
+            if scenes:
+                from deploy.demo_scenes import evaluate_scenes
+
+                result = evaluate_scenes(session, keys, scenario, report, mappings, listener, new)
+                listener.close()
+            else:
+                result = evaluate(session, keys, scenario, report, mappings)
             if recording is not None:
                 time.sleep(1.0)  # the last situation's update reaches the view too
                 for sub in view_subs:
@@ -429,4 +464,8 @@ def run(name: str, args: argparse.Namespace) -> int:
         print(json.dumps(result))
     else:
         print_report(result, figures, summary)
+        if scenes:
+            from deploy.demo_scenes import print_referents
+
+            print_referents(result)
     return 0 if result["situations_grounded"] == n else 1
