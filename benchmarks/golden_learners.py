@@ -39,7 +39,7 @@ import numpy as np
 from experiments import baseline, paper
 from experiments import features as features_mod
 from services.grounding.engine import CrossSituationalLearner
-from services.grounding.node import apply_record
+from services.grounding.situation_log import apply_record
 from services.grounding.pooled import PooledLearner
 from services.grounding.store import GroundingStore
 from services.simulator.scenario import Scenario

@@ -184,3 +184,101 @@ def test_pooled_learner_takes_feedback_in_both_lexicons():
     assert pooled.pooled.mappings()["words"][sentence.tokens[-1]]["percept"] == target
     assert pooled.own["hsr1"].mappings()["words"][sentence.tokens[-1]]["percept"] == target
     assert not pooled.feedback(qualify("hsr1", "nope"), sentence.tokens[-1], [target], True)
+
+
+# -- feedback naming an object of a scene other than the one it was learned from -------------------
+
+#: One-object situations that ground red, blue, green, ball, cube and zork (a synonym of cube).
+_ONE = [("the red ball", ["shape:ball", "color:red", "action:lift"]),
+        ("the blue cube", ["shape:cube", "color:blue", "action:push"]),
+        ("the red cube", ["shape:cube", "color:red", "action:lift"]),
+        ("the blue ball", ["shape:ball", "color:blue", "action:push"]),
+        ("the green zork", ["shape:cube", "color:green", "action:lift"]),
+        ("the green ball", ["shape:ball", "color:green", "action:push"]),
+        ("the zork blue", ["shape:cube", "color:blue", "action:lift"]),
+        ("a zork", ["shape:cube", "color:red", "action:push"])] * 2
+_OBJECTS = [{"index": 0, "percepts": ["shape:ball", "color:red"]}, {"index": 1, "percepts": ["shape:cube", "color:blue"]}]
+_FLAT = ["shape:ball", "color:red", "shape:cube", "color:blue", "action:lift"]
+
+
+def _scene_learner(text: str):
+    from services.grounding.referential import SceneLearner
+
+    learner = SceneLearner(CrossSituationalLearner(), revisit=0)
+    for i, (t, p) in enumerate(_ONE):
+        learner.partial_fit(f"o{i}", p, text=t)
+    learner.partial_fit("scene", _FLAT, objects=_OBJECTS, action="action:lift", text=text)
+    assert learner.scenes["scene"].chosen == 0  # learned from the red ball alone
+    assert learner.learner.percepts_of("scene") == ["shape:ball", "color:red", "action:lift"]
+    return learner
+
+
+def _words(learner) -> dict[str, str]:
+    return {w: e["percept"] for w, e in learner.mappings()["words"].items()}
+
+
+def test_a_confirmed_other_object_of_a_scene_becomes_its_referent():
+    learner = _scene_learner("the red ball")
+    assert learner.feedback("scene", "ball", ["shape:cube", "color:blue"], True, object=1)
+    # the scene is learned from the object named, and the word is grounded in one of its percepts
+    assert learner.scenes["scene"].chosen == 1
+    assert learner.learner.percepts_of("scene") == ["shape:cube", "color:blue", "action:lift"]
+    assert _words(learner)["ball"] in ("shape:cube", "color:blue")
+    # a revisit keeps what the tutor said, and so does the state
+    assert learner.revisit() == 0 and learner.scenes["scene"].chosen == 1
+    from services.grounding.referential import SceneLearner
+
+    restored = SceneLearner.from_state(msgpack.unpackb(msgpack.packb(learner.get_state())),
+                                       CrossSituationalLearner.from_state(
+                                           msgpack.unpackb(msgpack.packb(learner.learner.get_state()))))
+    assert restored.scenes["scene"].pinned == 1 and restored.revisit() == 0
+    assert restored.mappings() == learner.mappings()
+
+
+def test_a_rejected_other_object_of_a_scene_counts_against_the_word():
+    learner = _scene_learner("the red ball zork")
+    assert _words(learner)["zork"] == "shape:cube"
+    assert learner.feedback("scene", "zork", ["shape:cube", "color:blue"], False, object=1)
+    assert _words(learner).get("zork") != "shape:cube"
+    # the scene stays learned from the red ball: a rejection does not tell the referent
+    assert learner.scenes["scene"].chosen == 0
+    # the same by percept rather than object
+    learner = _scene_learner("the red ball zork")
+    assert learner.feedback("scene", "zork", ["shape:cube"], False)
+    assert _words(learner).get("zork") != "shape:cube"
+
+
+def test_scene_feedback_the_learner_refuses_changes_nothing():
+    learner = _scene_learner("the red ball")
+    before = learner.mappings()
+    assert not learner.feedback("scene", "cube", ["shape:cube", "color:blue"], True, object=1)  # not heard there
+    assert not learner.feedback("scene", "ball", [], True, object=5)  # no such object
+    assert learner.scenes["scene"].chosen == 0 and learner.scenes["scene"].pinned is None
+    assert learner.learner.percepts_of("scene") == ["shape:ball", "color:red", "action:lift"]
+    assert learner.mappings() == before
+
+
+def test_service_counts_feedback_on_another_object_of_a_scene_after_a_restart(start_service, zsession, tmp_path):
+    state = tmp_path / "state"
+    svc = start_service("grounding", "--state-dir", str(state))
+    time.sleep(0.5)
+    for i, (text, percepts) in enumerate(_ONE):
+        zsession.put(K.utterance, encode(Utterance(f"o{i:02d}", text)))
+        zsession.put(K.clusters, encode(PerceptClusters(f"o{i:02d}", i + 1, percepts)))
+    zsession.put(K.utterance, encode(Utterance("scene", "the red ball")))
+    zsession.put(K.clusters, encode(PerceptClusters("scene", len(_ONE) + 1, _FLAT, objects=_OBJECTS,
+                                                    action="action:lift")))
+
+    def mappings():
+        replies = list(zsession.get(K.mappings, timeout=5.0))
+        return Mappings.from_wire(msgpack.unpackb(replies[0].ok.payload.to_bytes()))
+
+    assert wait_for(lambda: mappings().situations == len(_ONE) + 1, 30), svc.log()
+    assert mappings().words["ball"]["percept"] == "shape:ball"
+    zsession.put(K.feedback, encode(Feedback("scene", "ball", True, object=1)))
+    assert wait_for(lambda: mappings().words["ball"]["percept"] in ("shape:cube", "color:blue"), 10), svc.log()
+    assert "dropped" not in svc.log()
+    before = mappings()
+    svc.kill()
+    svc2 = start_service("grounding", "--state-dir", str(state))
+    assert mappings().words == before.words, svc2.log()

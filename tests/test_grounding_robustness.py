@@ -15,7 +15,7 @@ from common.messages import PerceptClusters, Utterance, encode
 from common.wire import packb
 from conftest import wait_for
 from services.grounding.join import HalfJoin
-from services.grounding.node import QueryError, parse_parameters
+from services.grounding.queries import QueryError, parse_parameters
 from services.grounding.store import read_records
 
 K = Keys()

@@ -289,10 +289,12 @@ class CrossSituationalLearner:
     def _one_shot_max(self) -> int:
         return int(self.params["one_shot_max"]) if self.mode == "refined" else 0
 
-    def feedback(self, situation: str, word: str, percepts: Sequence[str], correct: bool) -> bool:
+    def feedback(self, situation: str, word: str, percepts: Sequence[str], correct: bool,
+                 perceived: Sequence[str] = ()) -> bool:
         """A tutor's feedback on one situation: ``word`` means (``correct``) or does not mean the
         percept of ``percepts`` (one percept; or an object's percepts, of which the word means the
-        one it has most evidence for).
+        one it has most evidence for). ``perceived``: percepts the situation showed beyond those it
+        was learned from (a scene's other objects), which a rejection may name too.
 
         A confirmed pair is the word's grounding from then on. A rejected pair is not chosen again
         until the word is heard with that percept again (new evidence), and then only if the
@@ -313,7 +315,10 @@ class CrossSituationalLearner:
             u = c.unit_index.get(str(word).lower().split()[0], -1)
         if u < 0 or u not in record.raw:
             return False
-        ps = [c.percept_index[p] for p in dict.fromkeys(map(str, percepts)) if c.percept_index.get(p, -1) in record.percepts]
+        shown = set(record.percepts)
+        if not correct:
+            shown |= {c.percept_index[p] for p in map(str, perceived) if p in c.percept_index}
+        ps = [c.percept_index[p] for p in dict.fromkeys(map(str, percepts)) if c.percept_index.get(p, -1) in shown]
         if not ps:
             return False
         if correct:

@@ -70,14 +70,15 @@ class PooledLearner:
             changed = True
         return changed
 
-    def feedback(self, situation: str, word: str, percepts: Sequence[str], correct: bool) -> bool:
+    def feedback(self, situation: str, word: str, percepts: Sequence[str], correct: bool,
+                 perceived: Sequence[str] = ()) -> bool:
         """Tutor feedback on the qualified ``situation``, in both learners; True when the pooled
         one took it (:meth:`CrossSituationalLearner.feedback`)."""
         namespace, name = split(situation)
-        if not self.pooled.feedback(situation, word, percepts, correct):
+        if not self.pooled.feedback(situation, word, percepts, correct, perceived):
             return False
         own = self.own.get(namespace)
-        if own is not None and own.feedback(name, word, percepts, correct):
+        if own is not None and own.feedback(name, word, percepts, correct, perceived):
             self.changed.add(namespace)
         return True
 

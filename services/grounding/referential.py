@@ -16,6 +16,14 @@ are grounded.
 A situation with at most one object is passed through untouched (its flat percepts, as given)
 and not kept, so one-object scenes learn exactly as without this wrapper and cost it nothing.
 
+**Tutor feedback** naming an object of a scene (contract v2's Feedback ``object``) is a confirmation
+or rejection of the word's mapping to that object's percepts, whichever object the scene was
+learned from. A confirmation also tells the referent (the words of a situation name one object):
+the scene is learned from that object from then on (pinned: revisits keep it). A rejection does
+not move the scene (the word may be one that names no object); the learner records it against the
+object's percepts, which it is given as perceived in the situation although the scene was learned
+from another object.
+
 Its choices depend only on the learner's state and on the order of the calls, so replaying the
 same calls (the grounding service's situation log) from the same state (:meth:`SceneLearner.get_state`
 beside the learner's) makes the same choices.
@@ -38,6 +46,7 @@ class Scene:
     text: str | None
     tokens: list[str] | None
     chosen: int | None = None  # position in ``objects`` of the object learned from; None: the union
+    pinned: int | None = None  # position of the object a tutor's confirmation named: always the chosen one
 
 
 class SceneLearner:
@@ -65,6 +74,8 @@ class SceneLearner:
         self._since = 0
 
     def _choose(self, scene: Scene) -> int | None:
+        if scene.pinned is not None:
+            return scene.pinned
         if not self.resolve or not scene.objects or len(scene.objects) < 2:
             return None
         grounded = self.learner.interpret(text=scene.text, tokens=scene.tokens)["grounded"]
@@ -113,6 +124,8 @@ class SceneLearner:
         scene.action = next((p for p in percepts if p.startswith("action:")), None)
         if scene.chosen is not None and (not scene.objects or scene.chosen >= len(scene.objects)):
             scene.chosen = None
+        if scene.pinned is not None and (not scene.objects or scene.pinned >= len(scene.objects)):
+            scene.pinned = None
         return self.learner.relabel(situation, self._learned(scene))
 
     def revisit(self) -> int:
@@ -132,7 +145,7 @@ class SceneLearner:
         """The wrapper's own state as plain msgpack-able types (the learner's is its own)."""
         return {"min_confidence": self.min_confidence, "revisit": self.revisit_every, "resolve": self.resolve,
                 "since": self._since,
-                "scenes": [[sid, s.percepts, s.objects, s.action, s.text, s.tokens, s.chosen]
+                "scenes": [[sid, s.percepts, s.objects, s.action, s.text, s.tokens, s.chosen, s.pinned]
                            for sid, s in self.scenes.items()]}
 
     @classmethod
@@ -143,10 +156,13 @@ class SceneLearner:
             return cls(learner, **params)
         self = cls(learner, min_confidence=state["min_confidence"], revisit=state["revisit"], resolve=state["resolve"])
         self._since = int(state["since"])
-        self.scenes = {str(sid): Scene(list(p), [dict(o) for o in objs] if objs is not None else None, action, text,
-                                       list(tokens) if tokens is not None else None,
-                                       None if chosen is None else int(chosen))
-                       for sid, p, objs, action, text, tokens, chosen in state["scenes"]}
+        self.scenes = {}
+        for sid, p, objs, action, text, tokens, chosen, *pinned in state["scenes"]:  # no pinned: older state
+            pinned = pinned[0] if pinned else None
+            self.scenes[str(sid)] = Scene(list(p), [dict(o) for o in objs] if objs is not None else None, action,
+                                          text, list(tokens) if tokens is not None else None,
+                                          None if chosen is None else int(chosen),
+                                          None if pinned is None else int(pinned))
         return self
 
     # The rest of the learner's interface, read through.
@@ -156,5 +172,37 @@ class SceneLearner:
     def interpret(self, text: str | None = None, tokens: Sequence[str] | None = None) -> dict:
         return self.learner.interpret(text=text, tokens=tokens)
 
-    def feedback(self, situation: str, word: str, percepts: Sequence[str], correct: bool) -> bool:
-        return self.learner.feedback(situation, word, percepts, correct)
+    def feedback(self, situation: str, word: str, percepts: Sequence[str], correct: bool,
+                 object: int | None = None) -> bool:
+        """Tutor feedback: ``word`` means (``correct``) or does not mean ``percepts``, or the object
+        whose ``index`` is ``object`` (module doc). A situation learned without a scene: the
+        learner's own feedback. Returns False, with no change, when the learner does not take it
+        (the word not heard there, the object not in the scene, a percept not perceived)."""
+        scene = self.scenes.get(str(situation))
+        if scene is None or not scene.objects:
+            return self.learner.feedback(situation, word, percepts, correct)
+        if object is not None:
+            k = next((pos for pos, o in enumerate(scene.objects) if int(o["index"]) == int(object)), None)
+            if k is None:
+                return False
+            percepts = list(scene.objects[k]["percepts"])
+        else:  # a percept: it names the object that shows it, when only one does
+            holders = [pos for pos, o in enumerate(scene.objects) if set(percepts) & set(o["percepts"])]
+            k = holders[0] if len(holders) == 1 else None
+        if not correct:
+            return self.learner.feedback(situation, word, percepts, False, perceived=scene.percepts)
+        if k is None or k == scene.chosen:
+            applied = self.learner.feedback(situation, word, percepts, True)
+            if applied and k is not None:
+                scene.pinned = k
+            return applied
+        # The confirmed object becomes the scene's referent; undone when the learner refuses the
+        # feedback (the word not heard there), so that a refused feedback changes nothing.
+        before = (scene.chosen, scene.pinned)
+        scene.chosen = scene.pinned = k
+        self.learner.relabel(situation, self._learned(scene))
+        if self.learner.feedback(situation, word, percepts, True):
+            return True
+        scene.chosen, scene.pinned = before
+        self.learner.relabel(situation, self._learned(scene))
+        return False
