@@ -228,8 +228,9 @@ def evaluate_scenes(session: zenoh.Session, keys: Keys, scenario, report, mappin
                      "confidence": entry["confidence"] if entry else None})
     acc = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in score.accuracy().items()}
     matched = sum(1 for k in percepts if not k.endswith("#action"))
+    whole = sum(1 for s in played if len(listener.scene(s.situation)[0]) == scenario.objects)
     return {"situations_played": len(report.situations), "situations_grounded": mappings["situations"],
-            "objects": scenario.objects, "objects_matched": matched,
+            "objects": scenario.objects, "scenes_with_every_object": whole, "objects_matched": matched,
             "vocabulary": len(lexicon), "correct_mappings": correct, "false_mappings": false,
             "accuracy": acc, "words": rows, "curve": curve, "resent": report.resent, "failed": report.failed,
             "seconds": round(report.seconds, 1),
@@ -240,8 +241,9 @@ def evaluate_scenes(session: zenoh.Session, keys: Keys, scenario, report, mappin
 
 def print_referents(result: dict) -> None:
     """The referent lines of the demo's report."""
-    print(f"\n{result['objects']} objects per scene; {result['objects_matched']} perceived objects told apart "
-          f"as scene objects")
+    print(f"\n{result['objects']} objects per scene; clustering published all {result['objects']} in "
+          f"{result['scenes_with_every_object']} of {result['situations_played']} scenes; "
+          f"{result['objects_matched']} perceived objects told apart as scene objects")
     for name, what in (("played", "played scenes"), ("new", "new scenes (never seen with their instruction)")):
         r = result["referents"][name]
         if not r["scenes"]:
