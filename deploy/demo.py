@@ -259,12 +259,21 @@ def interpret(session: zenoh.Session, keys: Keys, text: str, timeout: float = 10
 def evaluate(session: zenoh.Session, keys: Keys, scenario, report: DriveReport, mappings: dict) -> dict:
     """Word -> percept -> true concept, correct/false mappings and accuracy (learned and tested on
     the situations played), with the experiment's own scoring (:mod:`experiments.paper`)."""
-    from experiments.scoring import HeldOutScore, majority_concepts, score_mappings
+    from experiments.scoring import majority_concepts
 
     played = [scenario[int(sid.rsplit("-", 1)[1])] for sid in report.situations]
     truth = {s.situation: s.truth for s in played}
     percepts = {sid: p for sid, p in report.percepts.items() if sid in truth}
-    majority = majority_concepts(percepts, truth)
+    return score_played(session, keys, played, report, mappings, majority_concepts(percepts, truth))
+
+
+def score_played(session: zenoh.Session, keys: Keys, played: list, report: DriveReport, mappings: dict,
+                 majority: dict[str, str], observed: dict[str, list[str]] | None = None) -> dict:
+    """The demo's result for the situations ``played`` given each percept's true concept
+    (``majority``); ``observed``: per situation, the percepts a test word must be grounded in
+    (``HeldOutScore.add``), None for any."""
+    from experiments.scoring import HeldOutScore, score_mappings
+
     lexicon: dict[str, str] = {}
     for s in played:
         for unit, concept in zip(s.units, s.concepts):
@@ -272,7 +281,8 @@ def evaluate(session: zenoh.Session, keys: Keys, scenario, report: DriveReport, 
     correct, false = score_mappings(mappings, majority, lexicon)
     score = HeldOutScore()
     for s in played:
-        score.add(s.units, s.concepts, interpret(session, keys, s.text)["grounded"], majority)
+        score.add(s.units, s.concepts, interpret(session, keys, s.text)["grounded"], majority,
+                  None if observed is None else observed[s.situation])
     curve = []
     for m in report.history:
         c, f = score_mappings(m, majority, lexicon)

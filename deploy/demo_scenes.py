@@ -18,7 +18,6 @@ object it answers is the target (scene object 0).
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections.abc import Sequence
@@ -87,11 +86,17 @@ class SceneListener:
         self._subs = [session.declare_subscriber(keys.object_features, self._on_features),
                       session.declare_subscriber(keys.clusters, self._on_clusters)]
 
-    def _on_features(self, sample: zenoh.Sample) -> None:
+    @staticmethod
+    def _decoded(cls, sample: zenoh.Sample):
+        """The sample's message, or None (logged) when it breaks the contract."""
         try:
-            f = decode(ObjectFeatures, sample.payload.to_bytes())
+            return decode(cls, sample.payload.to_bytes())
         except ContractError as exc:
-            log.error("bad features/object message: %s", exc)
+            log.error("bad %s message on %s: %s", cls.__name__, sample.key_expr, exc)
+            return None
+
+    def _on_features(self, sample: zenoh.Sample) -> None:
+        if (f := self._decoded(ObjectFeatures, sample)) is None:
             return
         with self._lock:
             self.features[f.situation] = (list(f.plane), {o.index: list(o.centroid) for o in f.objects})
@@ -104,10 +109,7 @@ class SceneListener:
             self.objects[situation] = (revision, [dict(o) for o in objects])
 
     def _on_clusters(self, sample: zenoh.Sample) -> None:
-        try:
-            c = decode(PerceptClusters, sample.payload.to_bytes())
-        except ContractError as exc:
-            log.error("bad percepts/clusters message: %s", exc)
+        if (c := self._decoded(PerceptClusters, sample)) is None:
             return
         with self._lock:
             self._keep(c.situation, c.revision, c.objects)
@@ -185,8 +187,8 @@ def evaluate_scenes(session: zenoh.Session, keys: Keys, scenario, report, mappin
                     listener: SceneListener, new_scenes: Sequence[int]) -> dict:
     """The demo's result (the keys of :func:`deploy.demo.evaluate`) with the truth per object, and
     ``referents``: the resolution of the played scenes' and of the new scenes' instructions."""
-    from deploy.demo import interpret
-    from experiments.scoring import HeldOutScore, majority_concepts, score_mappings
+    from deploy.demo import score_played
+    from experiments.scoring import majority_concepts
 
     played = [scenario[int(sid.rsplit("-", 1)[1])] for sid in report.situations]
     percepts, truth, target = {}, {}, {}
@@ -205,37 +207,12 @@ def evaluate_scenes(session: zenoh.Session, keys: Keys, scenario, report, mappin
         action = [p for p in report.percepts.get(sid, []) if p.startswith("action:")]
         percepts[f"{sid}#action"], truth[f"{sid}#action"] = action, {"action": sit.truth["action"]}
         target[sid] = own + action
-    majority = majority_concepts(percepts, truth)
-    lexicon: dict[str, str] = {}
-    for s in played:
-        for unit, concept in zip(s.units, s.concepts):
-            lexicon.setdefault(unit, concept)
-    correct, false = score_mappings(mappings, majority, lexicon)
-    score = HeldOutScore()
-    for s in played:
-        score.add(s.units, s.concepts, interpret(session, keys, s.text)["grounded"], majority, target[s.situation])
-    curve = []
-    for m in report.history:
-        c, f = score_mappings(m, majority, lexicon)
-        curve.append({"situations": m["situations"], "correct": c, "false": f})
-    rows = []
-    for word, concept in sorted(lexicon.items(), key=lambda kv: (kv[1], kv[0])):
-        entry = mappings["words"].get(word)
-        percept = entry["percept"] if entry else None
-        rows.append({"word": word, "concept": concept, "percept": percept,
-                     "percept_is": majority.get(percept) if percept else None,
-                     "auxiliary": word in mappings.get("auxiliary", []),
-                     "confidence": entry["confidence"] if entry else None})
-    acc = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in score.accuracy().items()}
     matched = sum(1 for k in percepts if not k.endswith("#action"))
     whole = sum(1 for s in played if len(listener.scene(s.situation)[0]) == scenario.objects)
-    return {"situations_played": len(report.situations), "situations_grounded": mappings["situations"],
-            "objects": scenario.objects, "scenes_with_every_object": whole, "objects_matched": matched,
-            "vocabulary": len(lexicon), "correct_mappings": correct, "false_mappings": false,
-            "accuracy": acc, "words": rows, "curve": curve, "resent": report.resent, "failed": report.failed,
-            "seconds": round(report.seconds, 1),
-            "referents": {"played": _resolution(session, keys, scenario, listener,
-                                                [s.index for s in played], majority),
+    majority = majority_concepts(percepts, truth)
+    result = score_played(session, keys, played, report, mappings, majority, target)
+    return {**result, "objects": scenario.objects, "scenes_with_every_object": whole, "objects_matched": matched,
+            "referents": {"played": _resolution(session, keys, scenario, listener, [s.index for s in played], majority),
                           "new": _resolution(session, keys, scenario, listener, new_scenes, majority)}}
 
 

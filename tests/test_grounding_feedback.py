@@ -197,7 +197,8 @@ _ONE = [("the red ball", ["shape:ball", "color:red", "action:lift"]),
         ("the green ball", ["shape:ball", "color:green", "action:push"]),
         ("the zork blue", ["shape:cube", "color:blue", "action:lift"]),
         ("a zork", ["shape:cube", "color:red", "action:push"])] * 2
-_OBJECTS = [{"index": 0, "percepts": ["shape:ball", "color:red"]}, {"index": 1, "percepts": ["shape:cube", "color:blue"]}]
+_OBJECTS = [{"index": 0, "percepts": ["shape:ball", "color:red"]},
+            {"index": 1, "percepts": ["shape:cube", "color:blue"]}]
 _FLAT = ["shape:ball", "color:red", "shape:cube", "color:blue", "action:lift"]
 
 
