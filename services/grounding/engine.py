@@ -45,7 +45,7 @@ divided by ``PO[p]``.
 Counts are presence counts: a word heard twice in one situation counts once.
 
 The parts: the counts (:mod:`services.grounding.counts`), the two modes as strategies
-(:mod:`services.grounding.strategies`), the records (:mod:`services.grounding.records`), the
+(:mod:`services.grounding.strategies`, :mod:`services.grounding.refined`), the records (:mod:`services.grounding.records`), the
 tokenizer (:mod:`services.grounding.tokens`), the read-only view a query reads
 (:mod:`services.grounding.lexicon`) and the state (:mod:`services.grounding.learner_state`).
 """
@@ -62,10 +62,12 @@ from services.grounding.lexicon import LexiconView
 from services.grounding.one_shot import RareWords
 from services.grounding.senses import SenseCache
 from services.grounding.records import Grounding, SituationRecord
-from services.grounding.strategies import STRATEGIES
+from services.grounding.refined import RefinedStrategy
+from services.grounding.strategies import PaperStrategy, Strategy
 from services.grounding.tokens import raw_units
 
 MODES = ("refined", "paper")
+STRATEGIES: dict[str, type[Strategy]] = {"refined": RefinedStrategy, "paper": PaperStrategy}
 
 DEFAULTS: dict[str, dict] = {
     "refined": {
