@@ -13,30 +13,14 @@ percepts; the mappings can be read after every call. After Roesler (2020):
   highest word->percept pairs, a percept used once per round, then reopened for the synonyms; then
   the percept->word selection; merged into one set of mappings.
 
-Two modes:
-
-``"paper"``
-    The algorithm as written: pairs scored by their raw co-occurrence count, every pair with a
-    count above zero is a candidate, Algorithm 2 is the only auxiliary detection. Read literally,
-    the exclusivity of a round forces a synonym whose percept was just taken by a more frequent
-    synonym onto some other percept it happened to co-occur with.
-
-``"refined"`` (default)
-    Resolves the ambiguity inside a situation: a percept that another word of the same situation
-    already explains is weaker evidence. Every situation distributes, for each of its percepts,
-    one unit of evidence over its words in proportion to how strongly each word already means
-    that percept (the online alignment of Fazly, Alishahi & Stevenson 2010):
-    ``a(w, p) = q(p|w) / sum_{w' in situation} q(p|w')`` with
-    ``q(p|w) = (E[w, p] + lam) / (sum_p' E[w, p'] + beta * lam)``, ``beta`` the number of
-    percepts known, and ``E`` accumulates ``a``. A null word, unspoken and present in every
-    situation, competes for each percept like a word (weight ``null_word``; the dummy word of
-    Fazly et al.), so that objects in view that nobody names are not forced onto the words said.
-    Pairs are scored by ``E``; a pair is a candidate
-    only when its score reaches ``eligibility`` times the best score of its word, so that a word
-    whose percept is taken in a round waits for the next round instead of grabbing a percept it
-    merely co-occurred with. A second auxiliary mechanism marks *non-referential* words: heard in
-    at least ``nonref_min_count`` situations and no percept receiving more than
-    ``nonref_threshold`` of the word's evidence per occurrence (``max_p E[w,p] / WO[w]``).
+Two modes (:mod:`services.grounding.strategies`): ``"paper"``, the algorithm as written (pairs
+scored by their raw co-occurrence count, every pair with a count above zero a candidate, Algorithm 2
+the only auxiliary detection), and ``"refined"`` (default, :mod:`services.grounding.refined`): each
+situation shares, for each of its percepts, one unit of evidence ``E`` over its words (and an
+unspoken null word) in proportion to how strongly each already means the percept (the online
+alignment of Fazly, Alishahi & Stevenson 2010); a pair is a candidate only within ``eligibility``
+of its word's best score; words whose best percept gets at most ``nonref_threshold`` of their
+hearings are non-referential.
 
 Confidence of a mapping word -> percept: ``E[w, p] / WO[w]`` (refined; the share of every hearing
 of the word that went to the percept) or ``WP[w, p] / WO[w]`` (paper); of percept -> word the same
@@ -45,9 +29,11 @@ divided by ``PO[p]``.
 Counts are presence counts: a word heard twice in one situation counts once.
 
 The parts: the counts (:mod:`services.grounding.counts`), the two modes as strategies
-(:mod:`services.grounding.strategies`, :mod:`services.grounding.refined`), the records (:mod:`services.grounding.records`), the
-tokenizer (:mod:`services.grounding.tokens`), the read-only view a query reads
-(:mod:`services.grounding.lexicon`) and the state (:mod:`services.grounding.learner_state`).
+(:mod:`services.grounding.strategies`, :mod:`services.grounding.refined`), the records
+(:mod:`services.grounding.records`), the tokenizer (:mod:`services.grounding.tokens`), the
+read-only view a query reads (:mod:`services.grounding.lexicon`), the selection read out
+(:mod:`services.grounding.readout`), the tutor's feedback (:mod:`services.grounding.feedback`)
+and the state (:mod:`services.grounding.learner_state`).
 """
 
 from __future__ import annotations
@@ -56,10 +42,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from services.grounding import learner_state
+from services.grounding import learner_state, readout
 from services.grounding.counts import CooccurrenceCounts
+from services.grounding.feedback import TutorFeedback, impose_confirmed
 from services.grounding.lexicon import LexiconView
-from services.grounding.one_shot import RareWords
+from services.grounding.one_shot import RareWords, impose_rare
 from services.grounding.senses import SenseCache
 from services.grounding.records import Grounding, SituationRecord
 from services.grounding.refined import RefinedStrategy
@@ -180,8 +167,7 @@ class CrossSituationalLearner:
         self._heard_in: dict[int, list[SituationRecord]] = {}
         self._senses = SenseCache()
         self._rare = RareWords()
-        # (unit, percept) -> [confirmed, WP of the pair when the tutor spoke], in arrival order
-        self._feedback: dict[tuple[int, int], list] = {}
+        self._feedback = TutorFeedback()
         self._n_situations = 0
         self._grounding: Grounding | None = None
         # (the grounding it was made from, the LexiconView): valid while that grounding is
@@ -321,11 +307,7 @@ class CrossSituationalLearner:
         if correct:
             ev = self._strategy.scores()
             ps = [max(ps, key=lambda p: (ev[u, p], -c.ranks().percept_rank[p]))]
-            for key in [k for k in self._feedback if k[0] == u and self._feedback[k][0]]:
-                del self._feedback[key]  # one confirmed grounding per word: the latest
-        for p in ps:
-            self._feedback.pop((u, p), None)
-            self._feedback[(u, p)] = [bool(correct), float(c.wp[u, p])]
+        self._feedback.add(u, ps, correct, c.wp)
         self._grounding = None
         return True
 
@@ -333,18 +315,6 @@ class CrossSituationalLearner:
         """The percepts a learned situation has now (None for an unknown situation)."""
         record = self._situations.get(str(situation))
         return None if record is None else [self._counts.percepts[p] for p in record.percepts]
-
-    def _feedback_rules(self) -> tuple[dict[int, int], set[tuple[int, int]]]:
-        """The confirmed pairs (unit -> percept) and the rejections still standing (no new
-        evidence for the pair since)."""
-        confirmed, rejected = {}, set()
-        wp = self._counts.wp
-        for (u, p), (ok, at) in self._feedback.items():
-            if ok:
-                confirmed[u] = p
-            elif wp[u, p] <= at:
-                rejected.add((u, p))
-        return confirmed, rejected
 
     # ------------------------------------------------------------------ grounding
     def ground(self) -> None:
@@ -366,23 +336,13 @@ class CrossSituationalLearner:
         content = visible & ~aux & ~nonref
         k = self._one_shot_max()
         rare = content & (c.wo[:nw] <= k) if k > 0 else np.zeros(nw, dtype=bool)
-        confirmed, rejected = self._feedback_rules()
+        confirmed, rejected = self._feedback.rules(c.wp)
         w2p, rounds, p2w = self._strategy.select(content & ~rare, rejected)
         confidence: dict[int, float] = {}
         if rare.any():
             w2p, confidence = self._rare.ground(np.flatnonzero(rare).tolist(), self._heard_in,
                                                 self._strategy, len(c.percepts), w2p)
-            for u, p in rejected:
-                if w2p[u] == p:
-                    w2p[u] = -1
-                    confidence.pop(u, None)
-            # a percept no frequent word names is named by its one-shot word (the most
-            # confident, then the first in name order)
-            ranks = c.ranks().unit_rank
-            for u in sorted(confidence, key=lambda u: (-confidence[u], ranks[u])):
-                p = w2p[u]
-                if p2w[p] < 0:
-                    p2w[p] = u
+            impose_rare(w2p, p2w, confidence, rejected, c.ranks().unit_rank)
         senses = {}
         if self.mode == "refined" and int(self.params["sense_min_count"]) > 0:
             senses, replaced = self._senses.senses(np.flatnonzero((w2p >= 0) & ~rare), w2p, self._heard_in,
@@ -393,28 +353,9 @@ class CrossSituationalLearner:
                 if p2w[w2p[u]] == u:
                     p2w[w2p[u]] = -1
                 w2p[u] = p
-        for u, p in confirmed.items():  # the tutor's word over the learner's
-            if u < nw and content[u]:
-                if w2p[u] >= 0 and p2w[w2p[u]] == u:
-                    p2w[w2p[u]] = -1
-                w2p[u] = p
-                confidence.pop(u, None)
-                if p2w[p] < 0:
-                    p2w[p] = u
-                if u in senses:
-                    senses[u] = [q for q in senses[u] if q != p]
+        impose_confirmed(confirmed, content, w2p, p2w, confidence, senses)
         self._grounding = Grounding(w2p, rounds, p2w, aux, nonref, visible, phrases, confidence, senses)
         return self._grounding
-
-    def _confidences(self, g: Grounding, us: np.ndarray, ps: np.ndarray, by: np.ndarray) -> list[float]:
-        """Confidence of the pairs ``(us[i], ps[i])``: score over ``by`` (``WO`` or ``PO``), and for a
-        one-shot word the share :func:`ground_rare` gave it."""
-        conf = (self._strategy.scores()[us, ps] / np.maximum(by, 1)).tolist()
-        if g.one_shot:
-            for i, u in enumerate(us.tolist()):
-                if u in g.one_shot:
-                    conf[i] = g.one_shot[u]
-        return conf
 
     def mappings(self) -> dict:
         """The current mappings.
@@ -429,49 +370,11 @@ class CrossSituationalLearner:
             ``{"percept", "count", "confidence"}``, the first sense (``percept``) first: more than
             one for a homonym. Words carry their phrase form ("lift up").
         """
-        g = self._ground()
-        c = self._counts
-        names = c.display_names(g.phrases)
-        us = np.flatnonzero(g.w2p >= 0)
-        ps = g.w2p[us]
-        counts = np.rint(c.wp[us, ps]).astype(np.int64).tolist()
-        conf = self._confidences(g, us, ps, c.wo[us])
-        words = {names[u]: {"percept": c.percepts[p], "count": n, "confidence": f,
-                            "senses": [{"percept": c.percepts[p], "count": n, "confidence": f}]}
-                 for u, p, n, f in zip(us.tolist(), ps.tolist(), counts, conf)}
-        table = self._strategy.scores()
-        for u, more in g.senses.items():
-            words[names[u]]["senses"] += [{"percept": c.percepts[p], "count": int(round(c.wp[u, p])),
-                                           "confidence": float(table[u, p] / max(c.wo[u], 1))} for p in more]
-        ps = np.flatnonzero(g.p2w >= 0)
-        us = g.p2w[ps]
-        counts = np.rint(c.wp[us, ps]).astype(np.int64).tolist()
-        conf = self._confidences(g, us, ps, c.po[ps])
-        percepts = {c.percepts[p]: {"word": names[u], "count": n, "confidence": f}
-                    for u, p, n, f in zip(us.tolist(), ps.tolist(), counts, conf)}
-        auxiliary = sorted(c.unit_name(int(u)) for u in np.flatnonzero(g.auxiliary | g.nonreferential))
-        phrases = sorted(c.unit_name(h) for h in g.phrases)
-        return {"situations": self._n_situations, "words": words, "percepts": percepts,
-                "auxiliary": auxiliary, "phrases": phrases}
+        return readout.mappings(self._ground(), self._counts, self._strategy.scores(), self._n_situations)
 
     def cooccurrence(self, word: str, percept: str) -> dict:
-        """Raw counts behind a mapping.
-
-        Returns
-        -------
-        counts : dict
-            ``{"word": WO, "percept": PO, "both": WP, "situations": N}`` (presence counts; a
-            phrase's counts are those of its first word; zeros for unknown names).
-        """
-        c = self._counts
-        u = c.unit_index.get(word, -1)
-        if u < 0 and word.split():  # a learned phrase: the counts of its first word
-            u = c.unit_index.get(word.split()[0], -1)
-        p = c.percept_index.get(percept, -1)
-        return {"word": int(c.wo[u]) if u >= 0 else 0,
-                "percept": int(c.po[p]) if p >= 0 else 0,
-                "both": int(round(c.wp[u, p])) if u >= 0 and p >= 0 else 0,
-                "situations": self._n_situations}
+        """Raw counts behind a mapping (:func:`services.grounding.readout.cooccurrence`)."""
+        return readout.cooccurrence(self._counts, word, percept, self._n_situations)
 
     def interpret(self, text: str | None = None, tokens: Sequence[str] | None = None) -> dict:
         """Ground every unit of an instruction (:meth:`LexiconView.interpret`)."""
@@ -486,19 +389,7 @@ class CrossSituationalLearner:
         g = self._ground()
         if self._view is not None and self._view[0] is g:
             return self._view[1]
-        c = self._counts
-        names = c.display_names(g.phrases)
-        visible = np.flatnonzero(g.visible).tolist()
-        w2p = g.w2p.copy()
-        us = np.flatnonzero(w2p >= 0)
-        confidence = np.zeros(len(w2p))
-        confidence[us] = self._confidences(g, us, w2p[us], c.wo[us])
-        view = LexiconView(
-            mappings=self.mappings(), unit_index=dict(c.unit_index), multiword=c.multiword.copy(),
-            phrases=g.phrases, names=names,
-            # a later unit of the same display name wins, as in the mappings' word map
-            index=dict(zip([names[u] for u in visible], visible)), auxiliary=g.auxiliary | g.nonreferential,
-            w2p=w2p, confidence=confidence, percepts=tuple(c.percepts))
+        view = readout.lexicon_view(g, self._counts, self._strategy.scores(), self.mappings())
         self._view = (g, view)
         return view
 

@@ -205,3 +205,18 @@ class RareWords:
             out[u] = key % n_percepts
             confidence[u] = f
         return out, confidence
+
+
+def impose_rare(w2p: np.ndarray, p2w: np.ndarray, confidence: dict[int, float], rejected: set,
+                unit_rank: np.ndarray) -> None:
+    """After :meth:`RareWords.ground`, in place: a one-shot grounding the tutor rejected is
+    undone, and a percept no frequent word names (``p2w``, (n_percepts,)) is named by its one-shot
+    word (the most confident, then the first in name order, ``unit_rank``)."""
+    for u, p in rejected:
+        if w2p[u] == p:
+            w2p[u] = -1
+            confidence.pop(u, None)
+    for u in sorted(confidence, key=lambda u: (-confidence[u], unit_rank[u])):
+        p = w2p[u]
+        if p2w[p] < 0:
+            p2w[p] = u

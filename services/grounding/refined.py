@@ -2,7 +2,10 @@
 
 Each situation shares, for each of its percepts, one unit of evidence over its words (and a null
 word) in proportion to how strongly each already means the percept (Fazly, Alishahi & Stevenson
-2010); pairs are scored by that evidence ``E``, a candidate only within ``eligibility`` of its
+2010): ``a(w, p) = q(p|w) / (sum_{w' in situation} q(p|w') + null_word * q(p|null))`` with
+``q(p|w) = (E[w, p] + lam) / (sum_p' E[w, p'] + beta * lam)``, ``beta`` the number of percepts
+known, and ``E`` accumulates ``a``; so a percept that another word of the situation already
+explains is weaker evidence, and objects in view that nobody names go to the null word. Pairs are scored by that evidence ``E``, a candidate only within ``eligibility`` of its
 word's best score (and among its ``max_candidates`` best); words whose best percept gets at most
 ``nonref_threshold`` of their hearings are non-referential; relabeled situations are re-aligned
 before the next one is learned. The candidates of every word are cached and re-ranked only for the

@@ -6,7 +6,8 @@ rounds (:mod:`services.grounding.selection`); a :class:`Strategy` (this module) 
 :class:`PaperStrategy` (``"paper"``)
     Pairs scored by their raw co-occurrence ``WP``; every pair with ``WP > 0`` is a candidate;
     the percept -> word pass is one exclusive round over ``WP / PO``, merged into the words left
-    ungrounded.
+    ungrounded. Read literally, the exclusivity of a round forces a synonym whose percept was just
+    taken by a more frequent synonym onto some other percept it happened to co-occur with.
 
 :class:`~services.grounding.refined.RefinedStrategy` (``"refined"``, in :mod:`services.grounding.refined`)
     Evidence shared out by alignment, candidates within ``eligibility`` of their word's best
