@@ -32,12 +32,10 @@ from threadpoolctl import ThreadpoolController
 
 from .embedding import HISTOGRAM, SHAPE as SHAPE_KIND, VECTOR
 from .modality import ModalityClusterer, ModalityConfig
+from .validation import ACTION_LENGTH, SHAPE_LENGTH, validate_situation
 
 SHAPE, COLOR, ACTION = "shape", "color", "action"
 MODALITIES = (SHAPE, COLOR, ACTION)
-SHAPE_LENGTH = 308
-EXTENT_LENGTH = 3
-ACTION_LENGTH = 30
 # The action vector is the 6 x 5 matrix row-major: dimension i measures quantity i % 5.
 ACTION_GROUPS = tuple(i % 5 for i in range(ACTION_LENGTH))
 # Clusterer attributes a snapshot leaves out: the settings come from the command line, the raw
@@ -126,70 +124,10 @@ class ClusteringEngine:
 
     # -- validation --------------------------------------------------------------------------
     def validate(self, objects, action) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """Check a situation's features without storing anything.
-
-        Parameters
-        ----------
-        objects : list of (shape, color) or (shape, color, extent) or None
-            ``shape`` of length 308, ``color`` of length K (K fixed by the
-            first colour seen), ``extent`` of length 3 (metres, >= 0): all
-            objects with an extent or none, as the first object stored.
-        action : array of length 30 or None
-
-        Returns
-        -------
-        shapes : ndarray (k, 308) or (k, 311) (VFH then extent), colors : ndarray (k, K),
-        action : ndarray (1, 30) or None
-
-        Raises
-        ------
-        ValueError
-            Naming the bad field: wrong length, non-finite or negative histogram values.
-        """
-        objects = [tuple(o) for o in (objects or [])]
-        shapes = [np.asarray(o[0], dtype=np.float32).ravel() for o in objects]
-        colors = [np.asarray(o[1], dtype=np.float32).ravel() for o in objects]
-        extents = [np.asarray(o[2], dtype=np.float32).ravel() if len(o) > 2 and o[2] is not None else None
-                   for o in objects]
-        for i, s in enumerate(shapes):
-            if len(s) != SHAPE_LENGTH:
-                raise ValueError(f"objects[{i}].shape: length {len(s)}, expected {SHAPE_LENGTH}")
-        k = self.modalities[COLOR].dim or (len(colors[0]) if colors else None)
-        for i, c in enumerate(colors):
-            if len(c) != k or len(c) == 0:
-                raise ValueError(f"objects[{i}].color: length {len(c)}, expected {k}")
-        for name, arrs in ((SHAPE, shapes), (COLOR, colors)):
-            for i, a in enumerate(arrs):
-                if not np.all(np.isfinite(a)):
-                    raise ValueError(f"objects[{i}].{name}: non-finite values")
-                if np.any(a < 0) or not a.sum() > 0:
-                    raise ValueError(f"objects[{i}].{name}: not a histogram (negative or all zero)")
-        stored = self.modalities[SHAPE].dim
-        sized = (stored > SHAPE_LENGTH) if stored else (extents[0] is not None if extents else False)
-        for i, e in enumerate(extents):
-            if (e is not None) != sized:
-                raise ValueError(f"objects[{i}].extent: " + ("missing (the shape store holds VFH + size)" if sized
-                                                           else "given, but the shape store holds the VFH alone"))
-            if e is None:
-                continue
-            if len(e) != EXTENT_LENGTH:
-                raise ValueError(f"objects[{i}].extent: length {len(e)}, expected {EXTENT_LENGTH}")
-            if not np.all(np.isfinite(e)) or np.any(e < 0):
-                raise ValueError(f"objects[{i}].extent: must be finite and non-negative")
-        if sized:
-            shapes = [np.concatenate([s, e]) for s, e in zip(shapes, extents)]
-        width = SHAPE_LENGTH + (EXTENT_LENGTH if sized else 0)
-        shapes_a = np.stack(shapes) if shapes else np.empty((0, width), np.float32)
-        colors_a = np.stack(colors) if colors else np.empty((0, k or 0), np.float32)
-        act = None
-        if action is not None:
-            act = np.asarray(action, dtype=np.float32).ravel()
-            if len(act) != ACTION_LENGTH:
-                raise ValueError(f"vector: length {len(act)}, expected {ACTION_LENGTH}")
-            if not np.all(np.isfinite(act)):
-                raise ValueError("vector: non-finite values")
-            act = act[None, :]
-        return shapes_a, colors_a, act
+        """Check a situation's features against these stores without storing anything
+        (:func:`services.clustering.validation.validate_situation`: the shapes, the arguments,
+        the arrays returned, the errors raised)."""
+        return validate_situation(objects, action, self.modalities[COLOR].dim, self.modalities[SHAPE].dim)
 
     # -- the run -----------------------------------------------------------------------------
     def add_situation(self, situation: str, objects=None, action=None) -> ClusterResult:
@@ -379,15 +317,12 @@ class ClusteringEngine:
         rec = self.situations[s]
         out: list[str] = []
         for i_shape, i_color in zip(rec.shape, rec.color):
-            for m, i in ((SHAPE, i_shape), (COLOR, i_color)):
-                pid = int(self.modalities[m].ids[i]) if i < len(self.modalities[m].ids) else -1
-                if pid >= 0 and f"{m}:{pid}" not in out:
-                    out.append(f"{m}:{pid}")
-        if rec.action is not None:
-            ids = self.modalities[ACTION].ids
-            pid = int(ids[rec.action]) if rec.action < len(ids) else -1
-            if pid >= 0:
-                out.append(f"{ACTION}:{pid}")
+            for p in (self._pid(SHAPE, i_shape), self._pid(COLOR, i_color)):
+                if p is not None and p not in out:
+                    out.append(p)
+        action = self._pid(ACTION, rec.action)
+        if action is not None:
+            out.append(action)
         return out
 
     def percepts(self, situation: str) -> list[str]:
