@@ -43,9 +43,7 @@ by overlap, so IDs continue where they were, but the runs after it may differ
 from an uninterrupted run (a warning says so). A torn last record (a crash
 while appending) is dropped with a warning.
 
-One module although it is long: the four files depend on one another (the snapshot is checked
-against the IDs, the IDs against the log, the counters against ``published``), and the restart
-rule is only readable with all of them in view.
+The files are written whole and atomically, off the worker, by :class:`.file_writer.FileWriter`.
 """
 
 from __future__ import annotations
@@ -54,14 +52,13 @@ import io
 import logging
 import os
 import pickle
-import queue
-import threading
 from pathlib import Path
 
 import msgpack
 import numpy as np
 
 from .engine import MODALITIES, SHAPE_LENGTH, ClusterResult, ClusteringEngine
+from .file_writer import FileWriter
 
 LOG_NAME = "situations.log"
 IDS_NAME = "ids.npz"
@@ -83,59 +80,6 @@ def _unpack(d) -> np.ndarray | None:
     if d is None:
         return None
     return np.frombuffer(d["data"], dtype="<f4").reshape(d["shape"]).copy()
-
-
-class _Writer:
-    """A thread that writes whole files atomically (temporary file, fsync, rename).
-
-    Files are handed over by name; a file handed over again before the thread got to it is
-    written once, in its newest version (the IDs after every run coalesce while a write is slow).
-    """
-
-    def __init__(self, directory: Path):
-        self.dir = directory
-        self._pending: dict[str, object] = {}  # name -> bytes, or a callable that makes them
-        self._busy = False
-        self._cond = threading.Condition()
-        self._thread: threading.Thread | None = None
-
-    def put(self, name: str, data) -> None:
-        with self._cond:
-            if self._thread is None:
-                self._thread = threading.Thread(target=self._run, name="clustering-state-writer", daemon=True)
-                self._thread.start()
-            self._pending.pop(name, None)  # re-inserted last: written after what was handed over before
-            self._pending[name] = data
-            self._cond.notify_all()
-
-    def flush(self) -> None:
-        """Return once every file handed over so far is on disk."""
-        with self._cond:
-            self._cond.wait_for(lambda: not self._pending and not self._busy)
-
-    def _run(self) -> None:
-        while True:
-            with self._cond:
-                self._cond.wait_for(lambda: self._pending)
-                files, self._pending, self._busy = self._pending, {}, True
-            try:
-                for name, data in files.items():
-                    _write_atomically(self.dir / name, data() if callable(data) else data)
-            except OSError as exc:  # a full disk: the log still holds everything, the next write retries
-                log.error("could not write the clustering state in %s: %s", self.dir, exc)
-            finally:
-                with self._cond:
-                    self._busy = False
-                    self._cond.notify_all()
-
-
-def _write_atomically(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _published_record(engine: ClusteringEngine) -> bytes:
@@ -167,7 +111,7 @@ class ClusteringState:
         self.checkpoint_every = int(checkpoint_every)
         self._log = None
         self._published = None
-        self._writer = _Writer(self.dir)
+        self._writer = FileWriter(self.dir)
         self.unpublished: list[ClusterResult] = []
         self._snap_at = 0  # situations covered by the newest snapshot taken
         self._snap_fits = None  # each modality's fit at that snapshot (a refit since makes one due)
