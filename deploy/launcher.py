@@ -13,8 +13,7 @@ exits while the stack runs is started again after a backoff (0.5 s, doubling up 
 SIGTERM for ``groundling up``) sends SIGTERM to the services, then to the router, and SIGKILLs
 what has not exited after a grace period.
 
-One module although it is long: the supervisor (:class:`Supervised`), the stack that owns the
-processes and the command that runs it share one lifetime, which reads best in one place.
+One child process and its restarts: :class:`deploy.supervised.Supervised`.
 """
 
 from __future__ import annotations
@@ -24,12 +23,10 @@ import json
 import logging
 import os
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
@@ -39,78 +36,9 @@ from common.runtime import configure_logging, stop_on_signals, wait_for_stop
 from common.zenoh_config import DEFAULT_ENDPOINT
 from deploy.deployment import ETC, Deployment, load_deployment, local_endpoint, materialize
 from deploy.router import router_token
+from deploy.supervised import Supervised
 
 log = logging.getLogger("groundling.launcher")
-
-BACKOFF_START, BACKOFF_MAX, STABLE_AFTER = 0.5, 30.0, 60.0
-
-
-def _load_libc():
-    try:
-        import ctypes
-
-        return ctypes.CDLL("libc.so.6", use_errno=True)
-    except OSError:
-        return None
-
-
-# Loaded here, not in the child: between fork and exec only already-loaded code may run safely.
-_LIBC = _load_libc() if sys.platform.startswith("linux") else None
-_PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
-    # Children of a launcher that is killed outright must not outlive it. (The signal comes when
-    # the thread that spawned the child ends; the launcher's spawning threads live as long as it.)
-    _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-
-
-@dataclass
-class Supervised:
-    """One child process and its restart bookkeeping."""
-
-    name: str
-    argv: list[str]
-    ready_key: str
-    log_path: Path
-    proc: subprocess.Popen | None = None
-    restarts: int = 0
-    started_at: float = 0.0
-    backoff: float = BACKOFF_START
-    restart_at: float | None = None
-    exit_codes: list[int] = field(default_factory=list)
-
-    def spawn(self) -> None:
-        f = open(self.log_path, "ab")
-        try:
-            self.proc = subprocess.Popen(self.argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                         env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True,
-                                         preexec_fn=_die_with_parent if _LIBC is not None else None)
-        finally:
-            f.close()
-        self.started_at = time.monotonic()
-
-    @property
-    def pid(self) -> int | None:
-        return self.proc.pid if self.proc else None
-
-    def running(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def terminate(self) -> None:
-        if self.running():
-            self.proc.send_signal(signal.SIGTERM)
-
-    def wait(self, timeout: float) -> None:
-        if self.proc is None:
-            return
-        try:
-            self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            log.warning("%s did not stop within %.0f s; killing it", self.name, timeout)
-            self.proc.kill()
-            self.proc.wait(10)
-
 
 class Stack:
     """A router and services run and supervised as child processes.
@@ -279,21 +207,7 @@ class Stack:
             for p in self.processes.values():
                 if self._stopping.is_set():
                     return
-                if p.restart_at is not None:
-                    if now >= p.restart_at:
-                        p.restart_at = None
-                        p.restarts += 1
-                        p.spawn()
-                        log.warning("restarted %s (pid %d, restart %d)", p.name, p.pid, p.restarts)
-                    continue
-                if p.proc is not None and p.proc.poll() is not None:
-                    code = p.proc.returncode
-                    p.exit_codes.append(code)
-                    if now - p.started_at > STABLE_AFTER:
-                        p.backoff = BACKOFF_START
-                    log.warning("%s (pid %d) exited with code %s; restarting in %.1f s", p.name, p.pid, code, p.backoff)
-                    p.restart_at = now + p.backoff
-                    p.backoff = min(BACKOFF_MAX, p.backoff * 2)
+                p.tend(now)
 
     def stop(self) -> None:
         """Stop every process: services first, then the router; idempotent."""
