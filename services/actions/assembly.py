@@ -120,7 +120,8 @@ class ActionAssembler:
         Refuse a chunk numbered ``seq >= max_chunks`` (an action is a few tens of chunks; a huge
         number would make every lower one "missing").
     remember : int
-        How many finished situations are remembered, so that their repeats are ignored.
+        How many finished situations are remembered, so that their repeats are ignored (each with
+        what the caller kept of it, :meth:`keep`).
     """
 
     def __init__(self, quiet_time: float = 5.0, max_samples: int = 500_000, max_chunks: int = 100_000,
@@ -132,7 +133,8 @@ class ActionAssembler:
         self.max_chunks = int(max_chunks)
         self.remember = int(remember)
         self._pending: dict[str, _Pending] = {}
-        self._finished: OrderedDict[str, None] = OrderedDict()
+        # finished situation -> what the caller kept of its stream (None: nothing), oldest first
+        self._finished: OrderedDict[str, object] = OrderedDict()
 
     @property
     def pending(self) -> list[str]:
@@ -141,6 +143,16 @@ class ActionAssembler:
 
     def is_finished(self, situation: str) -> bool:
         return situation in self._finished
+
+    def keep(self, situation: str, result) -> None:
+        """Remember ``result`` (the actions service: the encoded ActionFeatures) with a finished
+        situation, for as long as the situation is remembered; ignored for one that is not."""
+        if situation in self._finished:
+            self._finished[situation] = result
+
+    def kept(self, situation: str):
+        """What :meth:`keep` remembered with a finished situation (None: nothing, or not remembered)."""
+        return self._finished.get(situation)
 
     def add(self, situation: str, seq: int, t: np.ndarray, channels: Mapping[str, np.ndarray],
             subaction: np.ndarray | None, end: bool, now: float) -> str:

@@ -8,14 +8,14 @@ then closes by time (its quiet time without chunks, the missing ``seq`` named). 
 
 A stream sent again after its situation's features went out (a driver not sure it arrived) gives
 the same ActionFeatures again, on its end chunk: the features may be what was lost (a router
-restart between this service and clustering), and only their publisher can send them again.
+restart between this service and clustering), and only their publisher can send them again. They
+are kept with the assembler's record of the finished situation (:meth:`ActionAssembler.keep`).
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from collections import OrderedDict
 
 import zenoh
 
@@ -30,9 +30,6 @@ from services.actions.pipeline import ActionPipeline
 #: Decoded chunks waiting for the worker at most; beyond, a chunk is refused with an error. The
 #: simulator sends one chunk per second of motion, so only a flood comes near it.
 MAX_WAITING_CHUNKS = 10_000
-#: Finished situations whose encoded ActionFeatures are kept to answer a re-sent stream (a few
-#: hundred bytes each).
-REMEMBER_FEATURES = 10_000
 
 
 class ActionsNode:
@@ -55,7 +52,6 @@ class ActionsNode:
         self.assembler, self.pipeline = assembler, pipeline
         self.poll_interval = poll_interval
         self.publisher = declare_publisher(session, keys.action_features)
-        self._sent: OrderedDict[str, bytes] = OrderedDict()   # situation -> its encoded ActionFeatures
         self.worker = Worker("actions-worker", self._add, log, maxsize=MAX_WAITING_CHUNKS, on_idle=self._poll,
                              timeout=lambda: self.poll_interval if self.assembler.pending else None)
         self.subscriber = declare_subscriber(session, keys.joints, self._on_joints)
@@ -84,8 +80,9 @@ class ActionsNode:
         except Exception:  # one bad chunk must not stop the stream's others
             self.log.exception("situation %s: chunk failed", msg.situation)
             return
-        if status == "finished" and msg.end and msg.situation in self._sent:
-            self.publisher.put(self._sent[msg.situation])
+        sent = self.assembler.kept(msg.situation) if status == "finished" and msg.end else None
+        if sent is not None:
+            self.publisher.put(sent)
             self.log.info("situation %s: its action sent again; the same features published again", msg.situation)
         elif status != "added":
             self.log.debug("situation %s: %s chunk seq %d ignored", msg.situation, status, msg.seq)
@@ -110,9 +107,7 @@ class ActionsNode:
                                  stamp=float(stream.t[-1]))
             payload = encode(msg)
             self.publisher.put(payload)
-            self._sent[stream.situation] = payload
-            while len(self._sent) > REMEMBER_FEATURES:
-                self._sent.popitem(last=False)
+            self.assembler.keep(stream.situation, payload)  # a re-sent stream gets these again
             self.log.info("situation %s: %d subactions (%s), published", stream.situation, f.n_subactions, f.source)
         except (ValueError, KeyError) as exc:
             self.log.error("situation %s: no action feature: %s", stream.situation, exc)
