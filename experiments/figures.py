@@ -27,15 +27,36 @@ def _ran(summary: dict, learner: str) -> bool:
     return learner in summary and summary[learner].get("status") == "run"
 
 
+def _band(ax, x: np.ndarray, m: np.ndarray, sd: np.ndarray, color: str, label: str) -> None:
+    """A mean curve and its band of one standard deviation (``x``, ``m``, ``sd``: (n,))."""
+    ax.plot(x, m, color=color, label=label)
+    ax.fill_between(x, m - sd, m + sd, color=color, alpha=0.2, lw=0)
+
+
+def _save(fig, path: Path, rect=None) -> None:
+    fig.tight_layout(rect=rect)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _finish_curves(fig, ax, summary: dict, path: Path, what: str, legend_loc: str) -> None:
+    """The end every curve over the situations shares: the vocabulary's line, the axes' labels,
+    the title (``what`` after each situation), the legend; saved to ``path``."""
+    ax.axhline(summary["vocabulary"], color="gray", ls="--", lw=1)
+    ax.set_xlabel("situations learned")
+    ax.set_ylabel(what.lower())
+    ax.set_title(f"{what} after each situation ({summary['orderings']} orderings, mean ± sd)")
+    ax.legend(loc=legend_loc, fontsize=8)
+    _save(fig, path)
+
+
 def plot_mappings(summary: dict, path: Path) -> None:
     """Correct and false mappings after each situation (mean and sd over orderings)."""
     c = summary["curves"]
     x = np.arange(1, len(c["correct_mean"]) + 1)
     fig, ax = plt.subplots(figsize=(7, 4))
     for key, label, color in (("correct", "correct mappings", "tab:green"), ("false", "false mappings", "tab:red")):
-        m, s = np.array(c[f"{key}_mean"]), np.array(c[f"{key}_sd"])
-        ax.plot(x, m, color=color, label=f"{label} (proposed)")
-        ax.fill_between(x, m - s, m + s, color=color, alpha=0.2, lw=0)
+        _band(ax, x, np.array(c[f"{key}_mean"]), np.array(c[f"{key}_sd"]), color, f"{label} (proposed)")
     n_train = int(round(0.6 * len(x)))
     if _ran(summary, "baseline"):
         b = summary["baseline"]
@@ -46,14 +67,7 @@ def plot_mappings(summary: dict, path: Path) -> None:
                         color="tab:red", mfc="none", capsize=3)
         ax.plot([], [], "s", color="gray", mfc="none", label="Bayesian baseline (batch, at 75 and 125)")
     ax.axvline(n_train, color="gray", ls=":", lw=1)
-    ax.axhline(summary["vocabulary"], color="gray", ls="--", lw=1)
-    ax.set_xlabel("situations learned")
-    ax.set_ylabel("mappings")
-    ax.set_title(f"Mappings after each situation ({summary['orderings']} orderings, mean ± sd)")
-    ax.legend(loc="center right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _finish_curves(fig, ax, summary, path, "Mappings", "center right")
 
 
 def plot_accuracy(summary: dict, path: Path) -> None:
@@ -74,9 +88,7 @@ def plot_accuracy(summary: dict, path: Path) -> None:
     axes[0].set_ylabel("accuracy")
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, fontsize=8, loc="lower center", ncol=len(learners))
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path, rect=(0, 0.07, 1, 1))
 
 
 def plot_words(summary: dict, path: Path, split: str = "60/40") -> None:
@@ -101,9 +113,7 @@ def plot_words(summary: dict, path: Path, split: str = "60/40") -> None:
     ax2.set_ylabel("occurrences")
     ax2.set_xticks(x, words, rotation=70, ha="right", fontsize=8)
     ax2.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def write_figures(summary: dict, out: Path) -> list[Path]:
@@ -130,21 +140,12 @@ def plot_scenes(summary: dict, path: Path, beside: dict | None = None) -> Path:
         m, sd = np.array(c["correct_mean"]), np.array(c["correct_sd"])
         x = np.arange(1, len(m) + 1)
         label = f"{k} objects per scene, " + ("referent resolved" if name == "proposed" else "union of percepts")
-        ax.plot(x, m, color=COLORS.get(name, "tab:blue"), label=label)
-        ax.fill_between(x, m - sd, m + sd, color=COLORS.get(name, "tab:blue"), alpha=0.2, lw=0)
+        _band(ax, x, m, sd, COLORS.get(name, "tab:blue"), label)
     if beside is not None:
         m, sd = np.array(beside["curves"]["correct_mean"]), np.array(beside["curves"]["correct_sd"])
         x = np.arange(1, len(m) + 1)
-        ax.plot(x, m, color="tab:green", label="one object per scene")
-        ax.fill_between(x, m - sd, m + sd, color="tab:green", alpha=0.2, lw=0)
-    ax.axhline(summary["vocabulary"], color="gray", ls="--", lw=1)
-    ax.set_xlabel("situations learned")
-    ax.set_ylabel("correct mappings")
-    ax.set_title(f"Correct mappings after each situation ({summary['orderings']} orderings, mean ± sd)")
-    ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+        _band(ax, x, m, sd, "tab:green", "one object per scene")
+    _finish_curves(fig, ax, summary, path, "Correct mappings", "lower right")
     return path
 
 
