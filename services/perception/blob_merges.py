@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from services.perception.color import MERGE_BINS, MERGE_HUES, color_bins, histogram_intersection, label_histograms
 from services.perception.creases import row_dot
+from services.perception.radix import stable_order
 
 if TYPE_CHECKING:
     from services.perception.segmentation import SegmentationConfig
@@ -108,7 +109,7 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
         tops = np.full(n, -np.inf)
         # Each blob's highest point: the heights sorted by blob, then one maximum per segment
         # (numpy's ufunc.at is several times slower).
-        by_blob = np.argsort(flat[labelled], kind="stable")
+        by_blob = stable_order(flat[labelled], n)
         level = np.nan_to_num(heights.ravel()[labelled], nan=-np.inf)[by_blob]
         starts = np.r_[0, np.cumsum(sizes)[:-1]]
         tops[sizes > 0] = np.maximum.reduceat(level, starts[sizes > 0])
@@ -158,7 +159,7 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
         return labels
     # Each blob's pixels (row, column) in row-major order, as np.argwhere(labels == k) gives them.
     where = np.flatnonzero(labels >= 0)
-    order = where[np.argsort(labels.ravel()[where], kind="stable")]
+    order = where[stable_order(labels.ravel()[where], n)]
     starts = np.r_[0, np.cumsum(np.bincount(labels.ravel()[where], minlength=n))]
     rc = np.stack(np.divmod(order, labels.shape[1]), axis=1)
     pixels = [rc[starts[k]:starts[k + 1]] for k in range(n)]

@@ -196,13 +196,15 @@ class PerceptionPipeline:
         unbounded = replace(cfg.segmentation, max_points=np.iinfo(np.int64).max, max_size=np.inf)
         blobs = self._remove_walls(points, sized_blobs(points, index, label, unbounded), width, height, plane)
         blobs = within_limits(points, blobs, cfg.segmentation)
-        # Row of the grid normals of each point of the cloud that is a grid point, -1 elsewhere.
-        grid_row = np.full((height, width), -1, dtype=np.int32)
-        grid_row[::s, ::s] = np.arange(grid.shape[0] * grid.shape[1], dtype=np.int32).reshape(grid.shape[:2])
-        grid_row = grid_row.ravel()
         flat_normals = normals.reshape(-1, 3)
-        objects = [self._describe(points, colors, flat_normals, grid_row, members, viewpoint, plane)
-                   for members in blobs]
+        objects = []
+        for members in blobs:
+            # The object's grid points (every s-th row and column) and their rows of the grid.
+            r, c = np.divmod(members, width)
+            on = (r % s == 0) & (c % s == 0)
+            row = (r[on] // s) * grid.shape[1] + c[on] // s
+            objects.append(self._descriptors(points, colors, members, members[on], flat_normals[row],
+                                             viewpoint, plane))
         return FrameResult(plane, objects, self.tracker.tracked)
 
     def _remove_walls(self, points, blobs, width, height, plane):

@@ -43,6 +43,8 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from services.perception.radix import stable_order
+
 ORIENTATION_STEP = np.deg2rad(0.25)
 """Radians between the rectangle orientations tried."""
 
@@ -201,7 +203,7 @@ def _edge_components(a: np.ndarray, b: np.ndarray, m: int) -> np.ndarray:
     The graph goes to scipy as CSR rows made here (a stable sort by ``a``), which skips the
     checks and the conversion of a COO matrix; the labels do not depend on the edges' order.
     """
-    order = np.argsort(a, kind="stable")
+    order = stable_order(a, m)
     indptr = np.r_[0, np.cumsum(np.bincount(a, minlength=m))]
     graph = csr_matrix((np.ones(len(a)), b[order], indptr), shape=(m, m))
     return connected_components(graph, directed=False)[1]
@@ -285,23 +287,27 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     xy = xyz @ plane_basis(np.asarray(plane[:3], dtype=np.float64)).T
     height = xyz @ np.asarray(plane[:3], dtype=np.float64)
     body_index = np.flatnonzero(counts)
-    body_xy, body = xy[body_index], None
+    body_xy = xy[body_index]
     rest = np.flatnonzero(~counts)
     appendage = _subset_components(linked, rest, len(xyz))
-    order = np.argsort(appendage, kind="stable")
+    n_appendages = int(appendage.max(initial=-1)) + 1
+    order = stable_order(appendage, n_appendages)
     bounds = np.flatnonzero(np.diff(appendage[order])) + 1
     groups = np.split(rest[order], bounds)
     starts, sizes = np.r_[0, bounds], np.diff(np.r_[0, bounds, len(rest)])
     # Cheapest test first, for every appendage at once: a handle rises and falls, an edge of a
     # box does not.
     big = sizes >= MIN_APPENDAGE
-    by_height = np.lexsort((height[rest[order]], appendage[order]))
+    # np.lexsort((height, appendage)): by appendage, then by height, both stable.
+    by_height = np.argsort(height[rest[order]], kind="stable")
+    by_height = by_height[stable_order(appendage[order][by_height], n_appendages)]
     span = np.zeros(len(groups))
     if big.any():
         low, high = _sorted_group_quantiles(height[rest[order]][by_height], starts[big], sizes[big],
                                             np.array([0.05, 0.95])).T
         span[big] = high - low
     body_q = np.array([0.02, 0.98])
+    along_outline = []
     for members in (groups[g] for g in np.flatnonzero(big & (span <= level))):
         centre = xy[members].mean(axis=0)
         along = np.linalg.svd(xy[members] - centre, full_matrices=False)[2][0]
@@ -309,11 +315,15 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
         # stray point): about 0 for an edge of the outline, the body's half-width for a handle.
         across = np.sort((body_xy - centre) @ np.array([-along[1], along[0]]))
         low, high = _sorted_group_quantiles(across, np.zeros(1, np.intp), np.array([len(across)]), body_q)[0]
-        if min(high, -low) > on_outline:
-            continue
-        body = cKDTree(xyz[body_index]) if body is None else body
-        if body.query(xyz[members], distance_upper_bound=link)[0].min() <= link:
-            counts[members] = True
+        if min(high, -low) <= on_outline:
+            along_outline.append(members)
+    if along_outline and len(body_index):
+        # Which of them touch the body: one query for all their voxels, the nearest per appendage.
+        voxels = np.concatenate(along_outline)
+        nearest = cKDTree(xyz[body_index]).query(xyz[voxels], distance_upper_bound=link)[0]
+        first = np.r_[0, np.cumsum([len(m) for m in along_outline])[:-1]]
+        touching = np.minimum.reduceat(nearest, first) <= link
+        counts[voxels[np.repeat(touching, [len(m) for m in along_outline])]] = True
     return counts[voxel_of]
 
 
