@@ -15,7 +15,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
@@ -70,22 +70,32 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
         return labels
     h, w = labels.shape
     pair_keys = []
-    compact = labels.astype(np.int32)  # half the memory to compare, twelve times
+    # The labels with a border of -1 as wide as the contact reach, flattened: the pixel ``k``
+    # pixels away in any direction is a fixed step in the flat array, each direction one
+    # contiguous comparison, and a step past the image's edge lands on the border, no label.
+    reach = config.contact_pixels
+    pw = w + 2 * reach
+    padded = np.full((h + reach, pw), -1, dtype=np.int32)  # half the memory to compare, twelve times
+    padded[:h, reach:reach + w] = labels
+    flat_labels = padded.ravel()
+    coords = [np.ascontiguousarray(grid[..., k]).ravel() for k in range(3)]
     for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        for k in range(1, config.contact_pixels + 1):
+        for k in range(1, reach + 1):
             r, c = dr * k, dc * k
-            c0, c1 = max(0, -c), w - max(0, c)  # columns of the first pixel of each pair
-            a = labels[:h - r, c0:c1]
-            b = labels[r:, c0 + c:c1 + c]
-            rows, cols = np.nonzero(compact[:h - r, c0:c1] != compact[r:, c0 + c:c1 + c])
-            both = (a[rows, cols] >= 0) & (b[rows, cols] >= 0)
-            rows, cols = rows[both], cols[both]
-            if not len(rows):
+            step = r * pw + c
+            first = np.flatnonzero(flat_labels[:-step] != flat_labels[step:])
+            la, lb = flat_labels[first], flat_labels[first + step]
+            both = (la >= 0) & (lb >= 0)
+            first, la, lb = first[both], la[both], lb[both]
+            if not len(first):
                 continue
+            row, col = np.divmod(first, pw)
+            at = row * w + (col - reach)  # the first pixel in the window, and the second
+            other = at + (r * w + c)
             with np.errstate(invalid="ignore"):
-                gap = grid[rows, cols + c0] - grid[rows + r, cols + c0 + c]
-                near = row_dot(gap, gap) < config.assign_distance ** 2
-            la, lb = a[rows[near], cols[near]], b[rows[near], cols[near]]
+                gx, gy, gz = (q[at] - q[other] for q in coords)
+                near = gx * gx + gy * gy + gz * gz < config.assign_distance ** 2
+            la, lb = la[near].astype(np.int64), lb[near].astype(np.int64)
             pair_keys.append(np.minimum(la, lb) * n + np.maximum(la, lb))
     if not pair_keys:
         return labels
@@ -122,6 +132,8 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
         if similarity >= config.colour_identical or (level and similarity >= config.colour_similarity) \
                 or part_of(hists[x], hists[y], sizes[x], sizes[y], config):
             joined.append((x, y))
+    if not joined:  # every blob stays itself
+        return labels
     return np.append(joined_blobs(n, joined), -1)[labels]
 
 
@@ -136,8 +148,14 @@ def joined_blobs(n: int, pairs: list[tuple[int, int]]) -> np.ndarray:
     labels : ndarray of int, shape (n,)
         0 .. k-1, numbered in the order of each joined blob's lowest original label.
     """
+    if not pairs:
+        return np.arange(n)
     a, b = np.array(pairs, dtype=np.int64).reshape(-1, 2).T
-    graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
+    # CSR rows made here (sorted by ``a``): scipy skips the COO checks and conversion; the labels
+    # do not depend on the order of the edges.
+    order = stable_order(a, n)
+    graph = csr_matrix((np.ones(len(a), dtype=np.int8), b[order], np.r_[0, np.cumsum(np.bincount(a, minlength=n))]),
+                       shape=(n, n))
     return connected_components(graph, directed=False)[1]
 
 
@@ -201,4 +219,6 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
             occluded = gap & (zb < z0 + (z1 - z0) * t - config.occluder_margin)
             if occluded.sum() >= config.occluder_fraction * gap.sum():
                 joined.append((a, b))
+    if not joined:  # every blob stays itself
+        return labels
     return np.append(joined_blobs(n, joined), -1)[labels]

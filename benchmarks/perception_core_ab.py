@@ -1,0 +1,115 @@
+"""The perception core of two code trees, cold frames, side by side: median ms per frame.
+
+Each round runs, for each tree in turn (the order swapped every round), a process importing that
+tree's ``services`` which perceives every scene as the service does (decode the PointCloud
+message -> a fresh :class:`PerceptionPipeline` -> encode the ObjectFeatures), once to warm up and
+then ``--passes`` times, timing each frame's wall time and the CPU time of its thread. The rounds
+alternate so that both trees see the same machine load; the ratio of the medians is the figure to
+compare (the CPU time moves much less with the load than the wall time).
+
+    python benchmarks/perception_core_ab.py --baseline DIR_OR_REV [--scenes 0 4 ...] [--rounds 4]
+        [--passes 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO.parent / "shared" / "data" / "mosd-learn"
+
+
+def measure(scenes: list[int], passes: int) -> dict:
+    """Per-frame wall and thread CPU seconds of the ``services`` on ``sys.path`` (cold frames)."""
+    import time
+
+    from threadpoolctl import threadpool_limits
+
+    from common.messages import PointCloud, encode
+    from services.perception.node import decode_cloud, features_message
+    from services.perception.pcd import read_pcd
+    from services.perception.pipeline import PerceptionPipeline
+
+    payloads = []
+    for s in scenes:
+        c = read_pcd(DATA / f"learn{s}.pcd")
+        payloads.append(encode(PointCloud(situation=f"ab:{s}", points=c.points, width=c.width, height=c.height,
+                                          colors=c.colors, stamp=0.0, viewpoint=[float(x) for x in c.origin])))
+    wall, cpu = [], []
+    with threadpool_limits(limits=1, user_api="blas"):
+        for k in range(passes + 1):
+            for payload in payloads:
+                t0, c0 = time.perf_counter(), time.thread_time()
+                cloud = decode_cloud(payload)
+                result = PerceptionPipeline().process(cloud.points, cloud.colors, cloud.width, cloud.height,
+                                                      cloud.viewpoint)
+                encode(features_message(cloud, result))
+                t1, c1 = time.perf_counter(), time.thread_time()
+                if k:  # the first pass warms up
+                    wall.append(t1 - t0)
+                    cpu.append(c1 - c0)
+    return {"wall": wall, "cpu": cpu}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--baseline", help="git revision or directory of the tree to compare with")
+    ap.add_argument("--ours", type=Path, default=REPO, help="the other tree (default: this repository)")
+    ap.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 4)), help="mOSD learn scenes")
+    ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--passes", type=int, default=2, help="timed passes over the scenes per round and tree")
+    ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.measure:
+        print(json.dumps(measure(args.scenes, args.passes)))
+        return 0
+    if not args.baseline:
+        ap.error("--baseline is required")
+    if not DATA.is_dir():
+        print(f"no data: {DATA} is absent", file=sys.stderr)
+        return 2
+    with tempfile.TemporaryDirectory() as tmp:
+        base_root = Path(args.baseline)
+        if not base_root.is_dir():
+            base_root = Path(tmp) / "baseline"
+            base_root.mkdir()
+            archive = subprocess.run(["git", "-C", str(REPO), "archive", args.baseline], capture_output=True,
+                                     check=True).stdout
+            subprocess.run(["tar", "-x", "-C", str(base_root)], input=archive, check=True)
+        roots = {"baseline": base_root, "ours": args.ours}
+        got = {label: {"wall": [], "cpu": []} for label in roots}
+        load0 = os.getloadavg()[0]
+        for r in range(args.rounds):
+            for label in (list(roots) if r % 2 == 0 else list(roots)[::-1]):
+                cmd = [sys.executable, str(Path(__file__).resolve()), "--measure", "--passes", str(args.passes),
+                       "--scenes", *map(str, args.scenes)]
+                out = subprocess.run(cmd, env=dict(os.environ, PYTHONPATH=str(roots[label])), cwd=roots[label],
+                                     capture_output=True, text=True, check=True).stdout
+                for k, v in json.loads(out.splitlines()[-1]).items():
+                    got[label][k] += v
+        load1 = os.getloadavg()[0]
+    n = len(got["ours"]["cpu"])
+    print(f"perception core, cold frames (decode -> fresh pipeline -> encode), {len(args.scenes)} mOSD learn "
+          f"scenes, {n} frames per tree in {args.rounds} alternating rounds; load average {load0:.1f} before, "
+          f"{load1:.1f} after, {os.cpu_count()} cores")
+    print(f"  {'tree':44s} {'wall ms':>8s} {'CPU ms':>8s}  (medians per frame; CPU of the thread)")
+    med = {}
+    for label, root in roots.items():
+        med[label] = {k: float(np.median(v)) * 1e3 for k, v in got[label].items()}
+        name = f"{label} ({args.baseline if label == 'baseline' else root})"
+        print(f"  {name:44s} {med[label]['wall']:8.1f} {med[label]['cpu']:8.1f}")
+    print(f"  baseline / ours: {med['baseline']['wall'] / med['ours']['wall']:.2f}x on wall time, "
+          f"{med['baseline']['cpu'] / med['ours']['cpu']:.2f}x on CPU time")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
