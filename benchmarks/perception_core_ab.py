@@ -1,20 +1,18 @@
 """The perception core of two code trees, cold frames, side by side: median ms per frame.
 
-Each round runs, for each tree in turn (the order swapped every round), a process importing that
-tree's ``services`` which perceives every scene as the service does (decode the PointCloud
-message -> a fresh :class:`PerceptionPipeline` -> encode the ObjectFeatures), once to warm up and
-then ``--passes`` times, timing each frame's wall time and the CPU time of its thread. The rounds
-alternate so that both trees see the same machine load; the ratio of the medians is the figure to
-compare (the CPU time moves much less with the load than the wall time).
+One long-lived process per tree imports that tree's ``services`` and perceives a scene when asked,
+as the service does (decode the PointCloud message -> a fresh :class:`PerceptionPipeline` ->
+encode the ObjectFeatures), timing the frame's wall time and the CPU time of its thread. The two
+take turns frame by frame (the order swapped every frame), so that both see the same machine
+load; the ratio of the medians is the figure to compare (the CPU time moves much less with the
+load than the wall time). The first frame of each is a warm-up and not counted.
 
     python benchmarks/perception_core_ab.py --baseline DIR_OR_REV [--scenes 0 4 ...] [--rounds 4]
-        [--passes 2]
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -27,8 +25,9 @@ REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data" / "mosd-learn"
 
 
-def measure(scenes: list[int], passes: int) -> dict:
-    """Per-frame wall and thread CPU seconds of the ``services`` on ``sys.path`` (cold frames)."""
+def serve(scenes: list[int]) -> None:
+    """Perceive the scene asked on stdin (its position in ``scenes``), one line each; answer
+    ``wall cpu`` (seconds, thread CPU) on stdout. Uses the ``services`` on ``sys.path``."""
     import time
 
     from threadpoolctl import threadpool_limits
@@ -43,20 +42,17 @@ def measure(scenes: list[int], passes: int) -> dict:
         c = read_pcd(DATA / f"learn{s}.pcd")
         payloads.append(encode(PointCloud(situation=f"ab:{s}", points=c.points, width=c.width, height=c.height,
                                           colors=c.colors, stamp=0.0, viewpoint=[float(x) for x in c.origin])))
-    wall, cpu = [], []
+    print("ready", flush=True)
     with threadpool_limits(limits=1, user_api="blas"):
-        for k in range(passes + 1):
-            for payload in payloads:
-                t0, c0 = time.perf_counter(), time.thread_time()
-                cloud = decode_cloud(payload)
-                result = PerceptionPipeline().process(cloud.points, cloud.colors, cloud.width, cloud.height,
-                                                      cloud.viewpoint)
-                encode(features_message(cloud, result))
-                t1, c1 = time.perf_counter(), time.thread_time()
-                if k:  # the first pass warms up
-                    wall.append(t1 - t0)
-                    cpu.append(c1 - c0)
-    return {"wall": wall, "cpu": cpu}
+        for line in sys.stdin:
+            payload = payloads[int(line)]
+            t0, c0 = time.perf_counter(), time.thread_time()
+            cloud = decode_cloud(payload)
+            result = PerceptionPipeline().process(cloud.points, cloud.colors, cloud.width, cloud.height,
+                                                  cloud.viewpoint)
+            encode(features_message(cloud, result))
+            t1, c1 = time.perf_counter(), time.thread_time()
+            print(f"{t1 - t0} {c1 - c0}", flush=True)
 
 
 def main() -> int:
@@ -64,12 +60,11 @@ def main() -> int:
     ap.add_argument("--baseline", help="git revision or directory of the tree to compare with")
     ap.add_argument("--ours", type=Path, default=REPO, help="the other tree (default: this repository)")
     ap.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 4)), help="mOSD learn scenes")
-    ap.add_argument("--rounds", type=int, default=4)
-    ap.add_argument("--passes", type=int, default=2, help="timed passes over the scenes per round and tree")
-    ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--rounds", type=int, default=4, help="timed frames of each scene per tree")
+    ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.measure:
-        print(json.dumps(measure(args.scenes, args.passes)))
+    if args.serve:
+        serve(args.scenes)
         return 0
     if not args.baseline:
         ap.error("--baseline is required")
@@ -86,19 +81,33 @@ def main() -> int:
             subprocess.run(["tar", "-x", "-C", str(base_root)], input=archive, check=True)
         roots = {"baseline": base_root, "ours": args.ours}
         got = {label: {"wall": [], "cpu": []} for label in roots}
-        load0 = os.getloadavg()[0]
-        for r in range(args.rounds):
-            for label in (list(roots) if r % 2 == 0 else list(roots)[::-1]):
-                cmd = [sys.executable, str(Path(__file__).resolve()), "--measure", "--passes", str(args.passes),
-                       "--scenes", *map(str, args.scenes)]
-                out = subprocess.run(cmd, env=dict(os.environ, PYTHONPATH=str(roots[label])), cwd=roots[label],
-                                     capture_output=True, text=True, check=True).stdout
-                for k, v in json.loads(out.splitlines()[-1]).items():
-                    got[label][k] += v
+        procs = {}
+        for label, root in roots.items():
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--serve", "--scenes", *map(str, args.scenes)]
+            procs[label] = subprocess.Popen(cmd, env=dict(os.environ, PYTHONPATH=str(root)), cwd=root, text=True,
+                                            stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        try:
+            for proc in procs.values():
+                if proc.stdout.readline().strip() != "ready":
+                    raise RuntimeError("a perception core process did not start")
+            load0 = os.getloadavg()[0]
+            frames = [(-1, 0)] + [(r, k) for r in range(args.rounds) for k in range(len(args.scenes))]
+            for n, (r, k) in enumerate(frames):
+                for label in (list(roots) if n % 2 == 0 else list(roots)[::-1]):
+                    procs[label].stdin.write(f"{k}\n")
+                    procs[label].stdin.flush()
+                    wall, cpu = map(float, procs[label].stdout.readline().split())
+                    if r >= 0:  # the first frame of each warms up
+                        got[label]["wall"].append(wall)
+                        got[label]["cpu"].append(cpu)
+        finally:
+            for proc in procs.values():
+                proc.stdin.close()
+                proc.wait(30)
         load1 = os.getloadavg()[0]
     n = len(got["ours"]["cpu"])
     print(f"perception core, cold frames (decode -> fresh pipeline -> encode), {len(args.scenes)} mOSD learn "
-          f"scenes, {n} frames per tree in {args.rounds} alternating rounds; load average {load0:.1f} before, "
+          f"scenes, {n} frames per tree, the two taking turns frame by frame; load average {load0:.1f} before, "
           f"{load1:.1f} after, {os.cpu_count()} cores")
     print(f"  {'tree':44s} {'wall ms':>8s} {'CPU ms':>8s}  (medians per frame; CPU of the thread)")
     med = {}
