@@ -174,7 +174,10 @@ def profile_ours(payloads: dict, repeats: int, codec) -> dict:
         timers.wrap(pipeline_module, "compute_vfh", "VFH")
         timers.wrap(pipeline_module, "color_histogram", "colour")
         timers.wrap(pipeline_module, "table_size", "table size")
-        timers.wrap(pipeline, "_describe", "describe (incl. VFH, colour)")
+        # Organized clouds call _descriptors directly, unorganized ones through _describe.
+        for name in ("_descriptors", "_describe"):
+            if timers.wrap(pipeline, name, "describe (incl. VFH, colour)"):
+                break
         for name in own_functions:
             if name not in ("segment_grid", "grid_members", "segment_unorganized", "size_filter", "sized_blobs",
                             "within_limits"):
