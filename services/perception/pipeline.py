@@ -230,7 +230,7 @@ class PerceptionPipeline:
     def _descriptors(self, points, colors, members, on_grid, normals, viewpoint, plane) -> DetectedObject:
         """The object of ``members`` (point indices); ``on_grid`` its grid points, ``normals`` theirs."""
         p = np.take(points, members, axis=0).T.copy()  # (3, n): fast reductions per coordinate
-        ok = np.isfinite(normals).all(axis=1)
+        ok = np.isfinite(normals[:, 0]) & np.isfinite(normals[:, 1]) & np.isfinite(normals[:, 2])
         grid_members, grid_normals = on_grid[ok], normals[ok]
         stride = max(1, len(grid_members) // self.config.vfh_max_points)
         grid_members, grid_normals = grid_members[::stride], grid_normals[::stride]

@@ -176,8 +176,10 @@ def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: f
 
 def _voxel_centroids(p: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """Centroids (3, m) of the occupied voxels of ``p`` (n, 3) and each point's voxel (n,)."""
-    cell = np.floor((p - p.min(axis=0)) / voxel).astype(np.int64)
-    dims = cell.max(axis=0) + 1
+    # Extremes per column: numpy reduces a length-3 axis row by row, ten times slower.
+    low = np.array([p[:, k].min() for k in range(3)])
+    cell = np.floor((p - low) / voxel).astype(np.int64)
+    dims = np.array([cell[:, k].max() for k in range(3)]) + 1
     # One integer per voxel: a 1-D unique is many times faster than np.unique(axis=0).
     _, voxel_of, count = np.unique((cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2],
                                    return_inverse=True, return_counts=True)
@@ -293,22 +295,23 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     n_appendages = int(appendage.max(initial=-1)) + 1
     order = stable_order(appendage, n_appendages)
     bounds = np.flatnonzero(np.diff(appendage[order])) + 1
-    groups = np.split(rest[order], bounds)
+    by_appendage = rest[order]  # appendage g is by_appendage[starts[g]:starts[g] + sizes[g]]
     starts, sizes = np.r_[0, bounds], np.diff(np.r_[0, bounds, len(rest)])
     # Cheapest test first, for every appendage at once: a handle rises and falls, an edge of a
     # box does not.
     big = sizes >= MIN_APPENDAGE
     # np.lexsort((height, appendage)): by appendage, then by height, both stable.
-    by_height = np.argsort(height[rest[order]], kind="stable")
+    by_height = np.argsort(height[by_appendage], kind="stable")
     by_height = by_height[stable_order(appendage[order][by_height], n_appendages)]
-    span = np.zeros(len(groups))
+    span = np.zeros(len(starts))
     if big.any():
-        low, high = _sorted_group_quantiles(height[rest[order]][by_height], starts[big], sizes[big],
+        low, high = _sorted_group_quantiles(height[by_appendage][by_height], starts[big], sizes[big],
                                             np.array([0.05, 0.95])).T
         span[big] = high - low
     body_q = np.array([0.02, 0.98])
     along_outline = []
-    for members in (groups[g] for g in np.flatnonzero(big & (span <= level))):
+    for g in np.flatnonzero(big & (span <= level)):
+        members = by_appendage[starts[g]:starts[g] + sizes[g]]
         centre = xy[members].mean(axis=0)
         along = np.linalg.svd(xy[members] - centre, full_matrices=False)[2][0]
         # How far the body reaches past the appendage's line on its lesser side (robust to a
