@@ -198,13 +198,20 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     for a in range(n):
         pa = outline[a]
         for b in np.flatnonzero(near[a, a + 1:]) + a + 1:
+            # Only the pixels of a within the gap of b's box can be within the gap of b: the
+            # others' queries find nothing, so the nearest pair is the same without them.
+            off = np.maximum(0, np.maximum(lo[b] - pa, pa - hi[b]))
+            close = np.flatnonzero(off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1]
+                                   <= (config.merge_gap_pixels + 1) ** 2)
+            if not len(close):
+                continue
             if b not in trees:
                 trees[b] = cKDTree(outline[b])
-            dist, j = trees[b].query(pa, distance_upper_bound=config.merge_gap_pixels)
+            dist, j = trees[b].query(pa[close], distance_upper_bound=config.merge_gap_pixels)
             m = int(np.argmin(dist))
             if not np.isfinite(dist[m]) or dist[m] < 2:
                 continue  # too far apart, or touching (then the crease test split them on purpose)
-            p0, p1 = pa[m].astype(int), outline[b][j[m]].astype(int)
+            p0, p1 = pa[close[m]].astype(int), outline[b][j[m]].astype(int)
             z0, z1 = ranges[p0[0], p0[1]], ranges[p1[0], p1[1]]
             if not abs(z0 - z1) <= config.merge_depth:
                 continue

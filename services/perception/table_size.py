@@ -134,7 +134,7 @@ def _outside_octagon(xy: np.ndarray) -> np.ndarray:
     hull; a point strictly inside it is no hull vertex. The hull of the rest is the same, found
     on a fraction of the points.
     """
-    x, y = xy[:, 0], xy[:, 1]
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])  # eight passes over each
     s, d = x + y, x - y
     extreme = [np.argmax(x), np.argmax(s), np.argmax(y), np.argmin(d),
                np.argmin(x), np.argmin(s), np.argmin(y), np.argmax(d)]  # counter-clockwise
@@ -142,7 +142,7 @@ def _outside_octagon(xy: np.ndarray) -> np.ndarray:
     keep = np.zeros(len(xy), dtype=bool)
     keep[extreme] = True
     inside = np.ones(len(xy), dtype=bool)
-    for (ax, ay), (bx, by) in zip(corners, np.roll(corners, -1, axis=0)):
+    for (ax, ay), (bx, by) in zip(corners.tolist(), np.roll(corners, -1, axis=0).tolist()):
         if ax == bx and ay == by:
             continue
         inside &= (bx - ax) * (y - ay) - (by - ay) * (x - ax) > 0
@@ -181,9 +181,18 @@ def _voxel_centroids(p: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarra
     cell = np.floor((p - low) / voxel).astype(np.int64)
     dims = np.array([cell[:, k].max() for k in range(3)]) + 1
     # One integer per voxel: a 1-D unique is many times faster than np.unique(axis=0).
-    _, voxel_of, count = np.unique((cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2],
-                                   return_inverse=True, return_counts=True)
-    voxel_of = voxel_of.ravel()
+    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    cells = int(dims[0] * dims[1] * dims[2])
+    if cells <= max(4 * len(p), 1 << 16):
+        # The box of an object is small: count per cell and rank the occupied ones, no sort
+        # (np.unique's sorted voxels, inverse and counts).
+        per_cell = np.bincount(key, minlength=cells)
+        occupied = per_cell > 0
+        voxel_of = (np.cumsum(occupied) - 1)[key]
+        count = per_cell[occupied]
+    else:
+        _, voxel_of, count = np.unique(key, return_inverse=True, return_counts=True)
+        voxel_of = voxel_of.ravel()
     m = len(count)
     centroid = np.stack([np.bincount(voxel_of, weights=p[:, k], minlength=m) for k in range(3)])
     return centroid / count, voxel_of
@@ -206,8 +215,10 @@ def _edge_components(a: np.ndarray, b: np.ndarray, m: int) -> np.ndarray:
     checks and the conversion of a COO matrix; the labels do not depend on the edges' order.
     """
     order = stable_order(a, m)
-    indptr = np.r_[0, np.cumsum(np.bincount(a, minlength=m))]
-    graph = csr_matrix((np.ones(len(a)), b[order], indptr), shape=(m, m))
+    # int32 indices, scipy's own index type: no conversion on the way in.
+    indptr = np.zeros(m + 1, dtype=np.int32)
+    np.cumsum(np.bincount(a, minlength=m), out=indptr[1:])
+    graph = csr_matrix((np.ones(len(a)), b[order].astype(np.int32), indptr), shape=(m, m))
     return connected_components(graph, directed=False)[1]
 
 
