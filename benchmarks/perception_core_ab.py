@@ -117,6 +117,10 @@ def main() -> int:
         print(f"  {name:44s} {med[label]['wall']:8.1f} {med[label]['cpu']:8.1f}")
     print(f"  baseline / ours: {med['baseline']['wall'] / med['ours']['wall']:.2f}x on wall time, "
           f"{med['baseline']['cpu'] / med['ours']['cpu']:.2f}x on CPU time")
+    # The same scene, one frame after the other: the ratio of each pair moves less with the load.
+    paired = {k: np.median(np.divide(got["baseline"][k], got["ours"][k])) for k in ("wall", "cpu")}
+    print(f"  median of the per-frame ratios (the same scene, back to back): {paired['wall']:.2f}x on wall time, "
+          f"{paired['cpu']:.2f}x on CPU time")
     return 0
 
 
