@@ -15,12 +15,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from services.perception.color import MERGE_BINS, MERGE_HUES, color_bins, histogram_intersection, label_histograms
 from services.perception.creases import row_dot
+from services.perception.radix import stable_order
 
 if TYPE_CHECKING:
     from services.perception.segmentation import SegmentationConfig
@@ -69,22 +70,32 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
         return labels
     h, w = labels.shape
     pair_keys = []
-    compact = labels.astype(np.int32)  # half the memory to compare, twelve times
+    # The labels with a border of -1 as wide as the contact reach, flattened: the pixel ``k``
+    # pixels away in any direction is a fixed step in the flat array, each direction one
+    # contiguous comparison, and a step past the image's edge lands on the border, no label.
+    reach = config.contact_pixels
+    pw = w + 2 * reach
+    padded = np.full((h + reach, pw), -1, dtype=np.int32)  # half the memory to compare, twelve times
+    padded[:h, reach:reach + w] = labels
+    flat_labels = padded.ravel()
+    coords = [np.ascontiguousarray(grid[..., k]).ravel() for k in range(3)]
     for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        for k in range(1, config.contact_pixels + 1):
+        for k in range(1, reach + 1):
             r, c = dr * k, dc * k
-            c0, c1 = max(0, -c), w - max(0, c)  # columns of the first pixel of each pair
-            a = labels[:h - r, c0:c1]
-            b = labels[r:, c0 + c:c1 + c]
-            rows, cols = np.nonzero(compact[:h - r, c0:c1] != compact[r:, c0 + c:c1 + c])
-            both = (a[rows, cols] >= 0) & (b[rows, cols] >= 0)
-            rows, cols = rows[both], cols[both]
-            if not len(rows):
+            step = r * pw + c
+            first = np.flatnonzero(flat_labels[:-step] != flat_labels[step:])
+            la, lb = flat_labels[first], flat_labels[first + step]
+            both = (la >= 0) & (lb >= 0)
+            first, la, lb = first[both], la[both], lb[both]
+            if not len(first):
                 continue
+            row, col = np.divmod(first, pw)
+            at = row * w + (col - reach)  # the first pixel in the window, and the second
+            other = at + (r * w + c)
             with np.errstate(invalid="ignore"):
-                gap = grid[rows, cols + c0] - grid[rows + r, cols + c0 + c]
-                near = row_dot(gap, gap) < config.assign_distance ** 2
-            la, lb = a[rows[near], cols[near]], b[rows[near], cols[near]]
+                gx, gy, gz = (q[at] - q[other] for q in coords)
+                near = gx * gx + gy * gy + gz * gz < config.assign_distance ** 2
+            la, lb = la[near].astype(np.int64), lb[near].astype(np.int64)
             pair_keys.append(np.minimum(la, lb) * n + np.maximum(la, lb))
     if not pair_keys:
         return labels
@@ -108,7 +119,7 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
         tops = np.full(n, -np.inf)
         # Each blob's highest point: the heights sorted by blob, then one maximum per segment
         # (numpy's ufunc.at is several times slower).
-        by_blob = np.argsort(flat[labelled], kind="stable")
+        by_blob = stable_order(flat[labelled], n)
         level = np.nan_to_num(heights.ravel()[labelled], nan=-np.inf)[by_blob]
         starts = np.r_[0, np.cumsum(sizes)[:-1]]
         tops[sizes > 0] = np.maximum.reduceat(level, starts[sizes > 0])
@@ -121,6 +132,8 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
         if similarity >= config.colour_identical or (level and similarity >= config.colour_similarity) \
                 or part_of(hists[x], hists[y], sizes[x], sizes[y], config):
             joined.append((x, y))
+    if not joined:  # every blob stays itself
+        return labels
     return np.append(joined_blobs(n, joined), -1)[labels]
 
 
@@ -135,8 +148,14 @@ def joined_blobs(n: int, pairs: list[tuple[int, int]]) -> np.ndarray:
     labels : ndarray of int, shape (n,)
         0 .. k-1, numbered in the order of each joined blob's lowest original label.
     """
+    if not pairs:
+        return np.arange(n)
     a, b = np.array(pairs, dtype=np.int64).reshape(-1, 2).T
-    graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(n, n))
+    # CSR rows made here (sorted by ``a``): scipy skips the COO checks and conversion; the labels
+    # do not depend on the order of the edges.
+    order = stable_order(a, n)
+    graph = csr_matrix((np.ones(len(a), dtype=np.int8), b[order], np.r_[0, np.cumsum(np.bincount(a, minlength=n))]),
+                       shape=(n, n))
     return connected_components(graph, directed=False)[1]
 
 
@@ -158,7 +177,7 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
         return labels
     # Each blob's pixels (row, column) in row-major order, as np.argwhere(labels == k) gives them.
     where = np.flatnonzero(labels >= 0)
-    order = where[np.argsort(labels.ravel()[where], kind="stable")]
+    order = where[stable_order(labels.ravel()[where], n)]
     starts = np.r_[0, np.cumsum(np.bincount(labels.ravel()[where], minlength=n))]
     rc = np.stack(np.divmod(order, labels.shape[1]), axis=1)
     pixels = [rc[starts[k]:starts[k + 1]] for k in range(n)]
@@ -179,13 +198,20 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     for a in range(n):
         pa = outline[a]
         for b in np.flatnonzero(near[a, a + 1:]) + a + 1:
+            # Only the pixels of a within the gap of b's box can be within the gap of b: the
+            # others' queries find nothing, so the nearest pair is the same without them.
+            off = np.maximum(0, np.maximum(lo[b] - pa, pa - hi[b]))
+            close = np.flatnonzero(off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1]
+                                   <= (config.merge_gap_pixels + 1) ** 2)
+            if not len(close):
+                continue
             if b not in trees:
                 trees[b] = cKDTree(outline[b])
-            dist, j = trees[b].query(pa, distance_upper_bound=config.merge_gap_pixels)
+            dist, j = trees[b].query(pa[close], distance_upper_bound=config.merge_gap_pixels)
             m = int(np.argmin(dist))
             if not np.isfinite(dist[m]) or dist[m] < 2:
                 continue  # too far apart, or touching (then the crease test split them on purpose)
-            p0, p1 = pa[m].astype(int), outline[b][j[m]].astype(int)
+            p0, p1 = pa[close[m]].astype(int), outline[b][j[m]].astype(int)
             z0, z1 = ranges[p0[0], p0[1]], ranges[p1[0], p1[1]]
             if not abs(z0 - z1) <= config.merge_depth:
                 continue
@@ -200,4 +226,6 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
             occluded = gap & (zb < z0 + (z1 - z0) * t - config.occluder_margin)
             if occluded.sum() >= config.occluder_fraction * gap.sum():
                 joined.append((a, b))
+    if not joined:  # every blob stays itself
+        return labels
     return np.append(joined_blobs(n, joined), -1)[labels]

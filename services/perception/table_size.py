@@ -43,6 +43,8 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 
+from services.perception.radix import stable_order
+
 ORIENTATION_STEP = np.deg2rad(0.25)
 """Radians between the rectangle orientations tried."""
 
@@ -132,7 +134,7 @@ def _outside_octagon(xy: np.ndarray) -> np.ndarray:
     hull; a point strictly inside it is no hull vertex. The hull of the rest is the same, found
     on a fraction of the points.
     """
-    x, y = xy[:, 0], xy[:, 1]
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])  # eight passes over each
     s, d = x + y, x - y
     extreme = [np.argmax(x), np.argmax(s), np.argmax(y), np.argmin(d),
                np.argmin(x), np.argmin(s), np.argmin(y), np.argmax(d)]  # counter-clockwise
@@ -140,7 +142,7 @@ def _outside_octagon(xy: np.ndarray) -> np.ndarray:
     keep = np.zeros(len(xy), dtype=bool)
     keep[extreme] = True
     inside = np.ones(len(xy), dtype=bool)
-    for (ax, ay), (bx, by) in zip(corners, np.roll(corners, -1, axis=0)):
+    for (ax, ay), (bx, by) in zip(corners.tolist(), np.roll(corners, -1, axis=0).tolist()):
         if ax == bx and ay == by:
             continue
         inside &= (bx - ax) * (y - ay) - (by - ay) * (x - ax) > 0
@@ -174,12 +176,23 @@ def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: f
 
 def _voxel_centroids(p: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
     """Centroids (3, m) of the occupied voxels of ``p`` (n, 3) and each point's voxel (n,)."""
-    cell = np.floor((p - p.min(axis=0)) / voxel).astype(np.int64)
-    dims = cell.max(axis=0) + 1
+    # Extremes per column: numpy reduces a length-3 axis row by row, ten times slower.
+    low = np.array([p[:, k].min() for k in range(3)])
+    cell = np.floor((p - low) / voxel).astype(np.int64)
+    dims = np.array([cell[:, k].max() for k in range(3)]) + 1
     # One integer per voxel: a 1-D unique is many times faster than np.unique(axis=0).
-    _, voxel_of, count = np.unique((cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2],
-                                   return_inverse=True, return_counts=True)
-    voxel_of = voxel_of.ravel()
+    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    cells = int(dims[0] * dims[1] * dims[2])
+    if cells <= max(4 * len(p), 1 << 16):
+        # The box of an object is small: count per cell and rank the occupied ones, no sort
+        # (np.unique's sorted voxels, inverse and counts).
+        per_cell = np.bincount(key, minlength=cells)
+        occupied = per_cell > 0
+        voxel_of = (np.cumsum(occupied) - 1)[key]
+        count = per_cell[occupied]
+    else:
+        _, voxel_of, count = np.unique(key, return_inverse=True, return_counts=True)
+        voxel_of = voxel_of.ravel()
     m = len(count)
     centroid = np.stack([np.bincount(voxel_of, weights=p[:, k], minlength=m) for k in range(3)])
     return centroid / count, voxel_of
@@ -201,9 +214,11 @@ def _edge_components(a: np.ndarray, b: np.ndarray, m: int) -> np.ndarray:
     The graph goes to scipy as CSR rows made here (a stable sort by ``a``), which skips the
     checks and the conversion of a COO matrix; the labels do not depend on the edges' order.
     """
-    order = np.argsort(a, kind="stable")
-    indptr = np.r_[0, np.cumsum(np.bincount(a, minlength=m))]
-    graph = csr_matrix((np.ones(len(a)), b[order], indptr), shape=(m, m))
+    order = stable_order(a, m)
+    # int32 indices, scipy's own index type: no conversion on the way in.
+    indptr = np.zeros(m + 1, dtype=np.int32)
+    np.cumsum(np.bincount(a, minlength=m), out=indptr[1:])
+    graph = csr_matrix((np.ones(len(a)), b[order].astype(np.int32), indptr), shape=(m, m))
     return connected_components(graph, directed=False)[1]
 
 
@@ -285,35 +300,44 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     xy = xyz @ plane_basis(np.asarray(plane[:3], dtype=np.float64)).T
     height = xyz @ np.asarray(plane[:3], dtype=np.float64)
     body_index = np.flatnonzero(counts)
-    body_xy, body = xy[body_index], None
+    body_xy = xy[body_index]
     rest = np.flatnonzero(~counts)
     appendage = _subset_components(linked, rest, len(xyz))
-    order = np.argsort(appendage, kind="stable")
+    n_appendages = int(appendage.max(initial=-1)) + 1
+    order = stable_order(appendage, n_appendages)
     bounds = np.flatnonzero(np.diff(appendage[order])) + 1
-    groups = np.split(rest[order], bounds)
+    by_appendage = rest[order]  # appendage g is by_appendage[starts[g]:starts[g] + sizes[g]]
     starts, sizes = np.r_[0, bounds], np.diff(np.r_[0, bounds, len(rest)])
     # Cheapest test first, for every appendage at once: a handle rises and falls, an edge of a
     # box does not.
     big = sizes >= MIN_APPENDAGE
-    by_height = np.lexsort((height[rest[order]], appendage[order]))
-    span = np.zeros(len(groups))
+    # np.lexsort((height, appendage)): by appendage, then by height, both stable.
+    by_height = np.argsort(height[by_appendage], kind="stable")
+    by_height = by_height[stable_order(appendage[order][by_height], n_appendages)]
+    span = np.zeros(len(starts))
     if big.any():
-        low, high = _sorted_group_quantiles(height[rest[order]][by_height], starts[big], sizes[big],
+        low, high = _sorted_group_quantiles(height[by_appendage][by_height], starts[big], sizes[big],
                                             np.array([0.05, 0.95])).T
         span[big] = high - low
     body_q = np.array([0.02, 0.98])
-    for members in (groups[g] for g in np.flatnonzero(big & (span <= level))):
+    along_outline = []
+    for g in np.flatnonzero(big & (span <= level)):
+        members = by_appendage[starts[g]:starts[g] + sizes[g]]
         centre = xy[members].mean(axis=0)
         along = np.linalg.svd(xy[members] - centre, full_matrices=False)[2][0]
         # How far the body reaches past the appendage's line on its lesser side (robust to a
         # stray point): about 0 for an edge of the outline, the body's half-width for a handle.
         across = np.sort((body_xy - centre) @ np.array([-along[1], along[0]]))
         low, high = _sorted_group_quantiles(across, np.zeros(1, np.intp), np.array([len(across)]), body_q)[0]
-        if min(high, -low) > on_outline:
-            continue
-        body = cKDTree(xyz[body_index]) if body is None else body
-        if body.query(xyz[members], distance_upper_bound=link)[0].min() <= link:
-            counts[members] = True
+        if min(high, -low) <= on_outline:
+            along_outline.append(members)
+    if along_outline and len(body_index):
+        # Which of them touch the body: one query for all their voxels, the nearest per appendage.
+        voxels = np.concatenate(along_outline)
+        nearest = cKDTree(xyz[body_index]).query(xyz[voxels], distance_upper_bound=link)[0]
+        first = np.r_[0, np.cumsum([len(m) for m in along_outline])[:-1]]
+        touching = np.minimum.reduceat(nearest, first) <= link
+        counts[voxels[np.repeat(touching, [len(m) for m in along_outline])]] = True
     return counts[voxel_of]
 
 
