@@ -31,6 +31,7 @@ import argparse
 import contextlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -54,12 +55,42 @@ from common.messages import PerceptClusters, decode  # noqa: E402
 from common.runtime import HelpFormatter  # noqa: E402
 from common.zenoh_config import build_config  # noqa: E402
 
-CONDITIONS = {"off": None, "view": [], "raw": ["--no-segments"]}
+CONDITIONS = {"off": None, "view": [], "raw": ["--no-segments"], "busy": "busy"}
+# A process that only spends CPU, ``duty`` of every 50 ms: a load in place of a viewer.
+_SPIN = """import sys, time
+duty = float(sys.argv[1])
+while True:
+    t = time.perf_counter()
+    while time.perf_counter() - t < 0.05 * duty:
+        pass
+    time.sleep(0.05 * (1 - duty))
+"""
 
 
 def cpu_seconds(pid: int) -> float | None:
     """User + system CPU time of process ``pid`` (every thread) in s; None once it is gone."""
     return perception_service_timing._cpu_seconds(pid)
+
+
+def thread_cpu(pid: int) -> dict[str, float]:
+    """CPU time (s) of process ``pid``'s threads, summed by thread name (``comm``: Zenoh's runtime
+    threads are named, e.g. ``rx-0``, ``app-0``; CPython's all carry the program's name)."""
+    out: dict[str, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return out
+    for task in tasks:
+        try:
+            head, tail = (task / "stat").read_text().rsplit(")", 1)
+        except OSError:
+            continue  # a thread that ended meanwhile
+        name = head.split("(", 1)[1]
+        fields = tail.split()
+        name = re.sub(r"-?\d+$", "", name) or name  # rx-0, rx-1 ... as one group
+        out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return out
 
 
 def child_pid(module: str) -> int | None:
@@ -112,6 +143,22 @@ def attached_view(endpoint: str, namespace: str | None, rrd: Path, flags: list[s
         record["rrd_bytes"] = rrd.stat().st_size if rrd.exists() else 0
 
 
+@contextlib.contextmanager
+def cpu_load(duty: float, record: dict):
+    """A process spending ``duty`` of a core (busy ``duty`` of every 50 ms) until the block ends,
+    instead of a viewer; ``record`` gets its CPU time (s) as ``view_cpu``."""
+    proc = subprocess.Popen([sys.executable, "-c", _SPIN, str(duty)])
+    try:
+        ready = cpu_seconds(proc.pid) or 0.0
+        yield proc
+    finally:
+        done = cpu_seconds(proc.pid)
+        proc.kill()
+        proc.wait(10)
+        record["view_cpu"] = (done - ready) if done is not None else float("nan")
+        record["rrd_bytes"] = 0
+
+
 class ClusteringCpu:
     """The clustering service's CPU time as situations go through it, read from /proc at the
     first ``features/object`` it is sent and at each ``percepts/clusters`` it answers.
@@ -128,6 +175,8 @@ class ClusteringCpu:
         self.seen: set[str] = set()
         self.lock = threading.Lock()
         self.errors: list[str] = []
+        self.threads_start: dict[str, float] = {}  # thread_cpu at the first features/object
+        self.threads_end: dict[str, float] = {}  # thread_cpu at the last percepts/clusters
 
     def _read(self) -> float | None:
         if self.pid is None:
@@ -139,6 +188,8 @@ class ClusteringCpu:
             with self.lock:
                 if self.start is None:
                     self.start = self._read()
+                    if self.pid is not None:
+                        self.threads_start = thread_cpu(self.pid)
         except Exception as exc:  # a callback's exception would be lost in Zenoh's thread
             self.errors.append(repr(exc))
 
@@ -152,6 +203,7 @@ class ClusteringCpu:
                 cpu = self._read()
                 if cpu is not None:
                     self.readings.append(cpu)
+                    self.threads_end = thread_cpu(self.pid)
         except Exception as exc:
             self.errors.append(repr(exc))
 
@@ -168,6 +220,18 @@ class ClusteringCpu:
             yield self
             for s in subs:
                 s.undeclare()
+
+    def threads_per_situation(self) -> dict[str, float]:
+        """CPU s per answered situation of each thread group, first features/object to last answer;
+        ``(ended)`` the threads that ended meanwhile (with the 10 ms tick, can be slightly < 0)."""
+        n = len(self.readings)
+        if not n or not self.threads_start:
+            return {}
+        out = {k: (v - self.threads_start.get(k, 0.0)) / n for k, v in self.threads_end.items()}
+        # a thread that ended (each background refit runs in one of its own) leaves /proc/<pid>/task,
+        # its time stays in the process's
+        out["(ended)"] = (self.readings[-1] - self.start) / n - sum(out.values())
+        return out
 
     def per_situation(self, window: int) -> np.ndarray:
         if self.start is None or not self.readings:
@@ -232,11 +296,28 @@ def print_figures(figs: dict, window: int) -> None:
     print_table("clustering, wall latency put -> percepts/clusters", "ms", figs["clustering_wall_ms"])
 
 
+def print_threads(blocks: list[dict[str, dict[str, float]]], conds: list[str]) -> None:
+    """The clustering service's CPU per situation by thread group: per condition the median over
+    blocks (ms), the groups ordered by their share under ``off``."""
+    blocks = [b for b in blocks if all(b.get(c) for c in conds)]
+    if not blocks:
+        return
+    groups = sorted({g for b in blocks for c in conds for g in b[c]},
+                    key=lambda g: -np.median([b[conds[0]].get(g, 0.0) for b in blocks]))
+    print(f"\nclustering service, CPU per situation by thread (ms, median of {len(blocks)} blocks)")
+    print(f"{'thread':>16} " + " ".join(f"{c:>8}" for c in conds))
+    for g in groups:
+        med = [np.median([b[c].get(g, 0.0) for b in blocks]) * 1e3 for c in conds]
+        if max(med) >= 0.05:
+            print(f"{g:>16} " + " ".join(f"{m:>8.2f}" for m in med))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
     p.add_argument("--blocks", type=int, default=4, help="blocks; each runs every condition once")
-    p.add_argument("--conditions", nargs="+", choices=list(CONDITIONS), default=list(CONDITIONS),
-                   help="off: no view; view: groundling view --save; raw: the same with --no-segments")
+    p.add_argument("--conditions", nargs="+", choices=list(CONDITIONS), default=["off", "view", "raw"],
+                   help="off: no view; view: groundling view --save; raw: the same with --no-segments; "
+                        "busy: no view, a process spending --busy of a core")
     p.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 4)), help="mOSD learn scenes")
     p.add_argument("--rounds", type=int, default=1, help="cold frames of each scene per perception block")
     p.add_argument("--situations", type=int, default=1000, help="situations per clustering block")
@@ -244,6 +325,10 @@ def main(argv=None) -> int:
     p.add_argument("--window", type=int, default=100, help="clustering: situations per CPU reading")
     p.add_argument("--drain", type=float, default=600.0,
                    help="clustering: seconds to wait for the last answers (a starved service takes minutes)")
+    p.add_argument("--busy", type=float, default=1.0,
+                   help="condition busy: the share of a core its process spends (0-1), in place of a viewer")
+    p.add_argument("--stages", nargs="+", choices=["perception", "clustering"], default=["perception", "clustering"],
+                   help="which services' benchmarks the blocks run")
     p.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the figures as JSON")
     p.add_argument("--summary", type=Path, default=None, metavar="FILE.blocks.json",
                    help="print the tables of the blocks a run wrote (--json) and measure nothing")
@@ -255,31 +340,46 @@ def main(argv=None) -> int:
                        [c for c in conds if c in blocks[0]["pc"]])
         print(f"{len(blocks)} blocks from {args.summary}")
         print_figures(figs, args.window)
+        if "ct" in blocks[0]:
+            print_threads([b["ct"] for b in blocks], [c for c in conds if c in blocks[0]["ct"]])
         return 0
     load = [os.getloadavg()[0]]
-    per_cpu, per_wall, clu_cpu, clu_wall = [], [], [], []
+    done_blocks: list[dict] = []
     views: dict[str, list] = {c: [] for c in conds}
     lost = {c: 0 for c in conds}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for b in range(args.blocks):
             order = conds[b % len(conds):] + conds[:b % len(conds)]
-            blk = {k: {} for k in ("pc", "pw", "cc", "cw")}
+            blk = {k: {} for k in ("pc", "pw", "cc", "cw", "ct")}
             for cond in order:
                 label = f"{cond}{b}"
 
                 def view(ns, what, record):
                     if CONDITIONS[cond] is None:
                         return None
+                    if CONDITIONS[cond] == "busy":
+                        return lambda endpoint: cpu_load(args.busy, record)
                     return lambda endpoint: attached_view(endpoint, ns, tmp / f"{what}-{label}.rrd",
                                                           CONDITIONS[cond], record)
 
                 rec_p, rec_c = {}, {}
-                got = perception_service_timing.bench_service(args.scenes, args.rounds, {label: REPO}, tmp, timeout=240,
-                                                     attach=view(label, "perception", rec_p))[label]
-                if len(got["cpu"]) != len(got["latency"]):
-                    raise RuntimeError("the perception service's CPU time could not be read from /proc")
+                got = {"cpu": [], "latency": []}
+                if "perception" in args.stages:
+                    got = perception_service_timing.bench_service(args.scenes, args.rounds, {label: REPO}, tmp,
+                                                                  timeout=240,
+                                                                  attach=view(label, "perception", rec_p))[label]
+                    if len(got["cpu"]) != len(got["latency"]):
+                        raise RuntimeError("the perception service's CPU time could not be read from /proc")
                 blk["pc"][cond], blk["pw"][cond] = np.array(got["cpu"]), np.array(got["latency"])
+                if "clustering" not in args.stages:
+                    blk["cc"][cond], blk["cw"][cond] = np.array([]), np.array([])
+                    views[cond].append({"perception": rec_p, "clustering": {}})
+                    load.append(os.getloadavg()[0])
+                    print(f"block {b} {cond:>4}: perception CPU {np.median(got['cpu']) * 1e3:.0f} ms/frame "
+                          f"(wall {np.median(got['latency']) * 1e3:.0f} ms); load {load[-1]:.1f}"
+                          + (f"; the view's CPU {rec_p['view_cpu']:.1f} s" if rec_p else ""), flush=True)
+                    continue
 
                 def attach(endpoint, rec_c=rec_c, label=label):
                     stack = contextlib.ExitStack()
@@ -305,30 +405,33 @@ def main(argv=None) -> int:
                           flush=True)
                     cpu = np.array([np.nan])
                 blk["cc"][cond], blk["cw"][cond] = cpu, latency[~np.isnan(latency)]
+                blk["ct"][cond] = rec_c["cpu"].threads_per_situation()
                 lost[cond] += n_lost
                 views[cond].append({"perception": rec_p, "clustering": {k: v for k, v in rec_c.items() if k != "cpu"}})
                 load.append(os.getloadavg()[0])
-                print(f"block {b} {cond:>4}: perception CPU {np.median(got['cpu']) * 1e3:.0f} ms/frame "
-                      f"(wall {np.median(got['latency']) * 1e3:.0f} ms), clustering CPU {np.median(cpu) * 1e3:.2f} "
-                      f"ms/situation (wall {np.nanmedian(latency) * 1e3:.0f} ms, {n_lost} lost); "
-                      f"load {load[-1]:.1f}" + (f"; the view's CPU {rec_p['view_cpu']:.1f} + {rec_c['view_cpu']:.1f} s"
-                                                if rec_p else ""), flush=True)
-            per_cpu.append(blk["pc"])
-            per_wall.append(blk["pw"])
-            clu_cpu.append(blk["cc"])
-            clu_wall.append(blk["cw"])
+                threads = " ".join(f"{k} {v * 1e3:.2f}" for k, v in sorted(blk["ct"][cond].items(), key=lambda kv: -kv[1])
+                                   if v >= 5e-5)
+                print(f"block {b} {cond:>4}: perception CPU {np.median(got['cpu'] or [np.nan]) * 1e3:.0f} ms/frame "
+                      f"(wall {np.median(got['latency'] or [np.nan]) * 1e3:.0f} ms), clustering CPU "
+                      f"{np.median(cpu) * 1e3:.2f} ms/situation (wall {np.nanmedian(latency) * 1e3:.0f} ms, "
+                      f"{n_lost} lost; by thread, ms/situation: {threads}); load {load[-1]:.1f}"
+                      + (f"; the view's CPU {rec_p.get('view_cpu', 0.0):.1f} + {rec_c['view_cpu']:.1f} s"
+                         if rec_c.get("view_cpu") is not None else ""), flush=True)
+            done_blocks.append(blk)
             if args.json:  # every block as it ends, so that a run cut short keeps what it measured
                 args.json.with_suffix(".blocks.json").write_text(json.dumps(
-                    [{k: {c: v.tolist() for c, v in d.items()} for k, d in zip(("pc", "pw", "cc", "cw"), blks)}
-                     for blks in zip(per_cpu, per_wall, clu_cpu, clu_wall)]))
-    figs = figures({"pc": per_cpu, "pw": per_wall, "cc": clu_cpu, "cw": clu_wall}, conds)
+                    [{k: {c: (v if k == "ct" else v.tolist()) for c, v in d.items()} for k, d in blk_.items()}
+                     for blk_ in done_blocks]))
+    figs = figures({k: [blk[k] for blk in done_blocks] for k in ("pc", "pw", "cc", "cw")}, conds)
     print(f"\n{args.blocks} blocks, conditions {' '.join(conds)} in rotated turns; load average (1 min) "
           f"{min(load):.1f}-{max(load):.1f} (median {np.median(load):.1f}); "
           f"{len(args.scenes) * args.rounds} cold frames and {args.situations} situations at {args.rate:g}/s per block")
     print_figures(figs, args.window)
-    print(f"\nlost clustering answers: {lost}")
+    if "clustering" in args.stages:
+        print_threads([blk["ct"] for blk in done_blocks], conds)
+        print(f"\nlost clustering answers: {lost}")
     for c in conds:
-        if CONDITIONS[c] is not None:
+        if CONDITIONS[c] is not None and "perception" in args.stages:
             vc = [v["perception"]["view_cpu"] for v in views[c]]
             mb = [v["perception"]["rrd_bytes"] / 1e6 for v in views[c]]
             print(f"the view ({c}): CPU {np.median(vc):.1f} s per perception block (median), "
