@@ -40,6 +40,7 @@ import threading
 import time
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import zenoh
 
@@ -240,6 +241,28 @@ class ClusteringCpu:
         return np.diff(marks) / window
 
 
+def clustering_runs(state_dir: Path) -> tuple[int, int]:
+    """(situations, runs) the clustering service logged in ``state_dir``: a run reclusters once
+    for the situations that queued up while the worker was busy (the first record of such a run
+    carries ``batch``, :meth:`ClusteringState.append_many`)."""
+    from services.clustering.state import LOG_NAME
+
+    path = state_dir / LOG_NAME
+    if not path.exists():
+        return 0, 0
+    situations = runs = 0
+    skip = 0
+    with open(path, "rb") as f:
+        for rec in msgpack.Unpacker(f, raw=False):
+            situations += 1
+            if skip:
+                skip -= 1
+                continue
+            runs += 1
+            skip = int(rec.get("batch", 1)) - 1
+    return situations, runs
+
+
 def bootstrap_ratio(on: np.ndarray, off: np.ndarray, n: int = 2000, seed: int = 0) -> tuple[float, float]:
     """95 % interval of median(on) / median(off), resampling each condition with replacement."""
     rng = np.random.default_rng(seed)
@@ -312,6 +335,28 @@ def print_threads(blocks: list[dict[str, dict[str, float]]], conds: list[str]) -
             print(f"{g:>16} " + " ".join(f"{m:>8.2f}" for m in med))
 
 
+def print_runs(blocks: list[dict], conds: list[str]) -> None:
+    """Situations per clustering run per condition, and how each (block, condition)'s CPU per
+    situation goes with its situations per run and its wall latency (Spearman's rank correlation
+    over every block and condition: a service that is further behind clusters more situations in
+    one run)."""
+    from scipy.stats import spearmanr
+
+    rows = [(np.median(b["cc"][c]), b["cr"][c], np.median(b["cw"][c]), c) for b in blocks for c in conds
+            if c in b.get("cr", {}) and len(b["cc"][c]) and len(b["cw"][c]) and not np.isnan(b["cc"][c]).all()]
+    if len(rows) < 3:
+        return
+    print("\nclustering, situations per run (median over blocks): "
+          + ", ".join(f"{c} {np.median([r[1] for r in rows if r[3] == c]):.2f}" for c in conds))
+    cpu, per_run, wall = (np.array([r[i] for r in rows]) for i in range(3))
+    rho_run, p_run = spearmanr(cpu, per_run)
+    rho_wall, p_wall = spearmanr(cpu, wall)
+    print(f"CPU per situation against situations per run over {len(rows)} (block, condition) pairs: "
+          f"Spearman {rho_run:.2f} (p {p_run:.3f}); against wall latency {rho_wall:.2f} (p {p_wall:.3f})")
+    for cpu_ms, run, lat, c in sorted(rows, key=lambda r: r[1]):
+        print(f"  {c:>5}: {run:.2f} situations per run, wall {lat * 1e3:.0f} ms, CPU {cpu_ms * 1e3:.2f} ms/situation")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=HelpFormatter)
     p.add_argument("--blocks", type=int, default=4, help="blocks; each runs every condition once")
@@ -342,6 +387,9 @@ def main(argv=None) -> int:
         print_figures(figs, args.window)
         if "ct" in blocks[0]:
             print_threads([b["ct"] for b in blocks], [c for c in conds if c in blocks[0]["ct"]])
+        if "cr" in blocks[0]:
+            print_runs([{k: ({c: np.array(v) for c, v in b[k].items()} if k in ("cc", "cw") else b[k]) for k in b}
+                        for b in blocks], [c for c in conds if c in blocks[0]["cr"]])
         return 0
     load = [os.getloadavg()[0]]
     done_blocks: list[dict] = []
@@ -351,7 +399,7 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         for b in range(args.blocks):
             order = conds[b % len(conds):] + conds[:b % len(conds)]
-            blk = {k: {} for k in ("pc", "pw", "cc", "cw", "ct")}
+            blk = {k: {} for k in ("pc", "pw", "cc", "cw", "ct", "cr")}
             for cond in order:
                 label = f"{cond}{b}"
 
@@ -390,10 +438,10 @@ def main(argv=None) -> int:
                     return stack
 
                 for attempt in range(3):
+                    state = tmp / f"state-{label}-{attempt}"
                     try:
-                        latency, n_lost = bench_clustering_service.run(REPO, args.situations, args.rate,
-                                                                       tmp / f"state-{label}-{attempt}", args.drain,
-                                                                       attach=attach)
+                        latency, n_lost = bench_clustering_service.run(REPO, args.situations, args.rate, state,
+                                                                       args.drain, attach=attach)
                         break
                     except RuntimeError as exc:  # a service starved of CPU past its start timeout
                         if attempt == 2:
@@ -406,6 +454,8 @@ def main(argv=None) -> int:
                     cpu = np.array([np.nan])
                 blk["cc"][cond], blk["cw"][cond] = cpu, latency[~np.isnan(latency)]
                 blk["ct"][cond] = rec_c["cpu"].threads_per_situation()
+                n_logged, n_runs = clustering_runs(state)
+                blk["cr"][cond] = n_logged / max(n_runs, 1)
                 lost[cond] += n_lost
                 views[cond].append({"perception": rec_p, "clustering": {k: v for k, v in rec_c.items() if k != "cpu"}})
                 load.append(os.getloadavg()[0])
@@ -414,13 +464,14 @@ def main(argv=None) -> int:
                 print(f"block {b} {cond:>4}: perception CPU {np.median(got['cpu'] or [np.nan]) * 1e3:.0f} ms/frame "
                       f"(wall {np.median(got['latency'] or [np.nan]) * 1e3:.0f} ms), clustering CPU "
                       f"{np.median(cpu) * 1e3:.2f} ms/situation (wall {np.nanmedian(latency) * 1e3:.0f} ms, "
-                      f"{n_lost} lost; by thread, ms/situation: {threads}); load {load[-1]:.1f}"
+                      f"{n_lost} lost; {blk['cr'][cond]:.2f} situations per run; by thread, ms/situation: {threads}); "
+                      f"load {load[-1]:.1f}"
                       + (f"; the view's CPU {rec_p.get('view_cpu', 0.0):.1f} + {rec_c['view_cpu']:.1f} s"
                          if rec_c.get("view_cpu") is not None else ""), flush=True)
             done_blocks.append(blk)
             if args.json:  # every block as it ends, so that a run cut short keeps what it measured
                 args.json.with_suffix(".blocks.json").write_text(json.dumps(
-                    [{k: {c: (v if k == "ct" else v.tolist()) for c, v in d.items()} for k, d in blk_.items()}
+                    [{k: {c: (v if k in ("ct", "cr") else v.tolist()) for c, v in d.items()} for k, d in blk_.items()}
                      for blk_ in done_blocks]))
     figs = figures({k: [blk[k] for blk in done_blocks] for k in ("pc", "pw", "cc", "cw")}, conds)
     print(f"\n{args.blocks} blocks, conditions {' '.join(conds)} in rotated turns; load average (1 min) "
@@ -429,6 +480,7 @@ def main(argv=None) -> int:
     print_figures(figs, args.window)
     if "clustering" in args.stages:
         print_threads([blk["ct"] for blk in done_blocks], conds)
+        print_runs(done_blocks, conds)
         print(f"\nlost clustering answers: {lost}")
     for c in conds:
         if CONDITIONS[c] is not None and "perception" in args.stages:
