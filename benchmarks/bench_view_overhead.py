@@ -56,7 +56,21 @@ from common.messages import PerceptClusters, decode  # noqa: E402
 from common.runtime import HelpFormatter  # noqa: E402
 from common.zenoh_config import build_config  # noqa: E402
 
-CONDITIONS = {"off": None, "view": [], "raw": ["--no-segments"], "busy": "busy"}
+CONDITIONS = {"off": None, "view": [], "raw": ["--no-segments"], "sub": "sub", "busy": "busy"}
+# A client that only subscribes to the view's keys (each payload copied out, nothing done with
+# it): the view's place on the router without Rerun or a perception run.
+_SUBSCRIBER = """import signal, sys, threading
+import zenoh
+from common.keys import Keys
+from common.zenoh_config import build_config
+keys = Keys(sys.argv[2] or None)
+stop = threading.Event()
+signal.signal(signal.SIGINT, lambda *_: stop.set())
+with zenoh.open(build_config("client", connect=[sys.argv[1]])) as session:
+    subs = [session.declare_subscriber(k, lambda s: s.payload.to_bytes()) for k in
+            (keys.cloud, keys.joints, keys.utterance, keys.object_features, keys.clusters, keys.updates)]
+    stop.wait()
+"""
 # A process that only spends CPU, ``duty`` of every 50 ms: a load in place of a viewer.
 _SPIN = """import sys, time
 duty = float(sys.argv[1])
@@ -111,12 +125,16 @@ def child_pid(module: str) -> int | None:
 
 @contextlib.contextmanager
 def attached_view(endpoint: str, namespace: str | None, rrd: Path, flags: list[str], record: dict):
-    """``groundling view --save rrd [flags]`` on ``endpoint`` until the block ends; ready once it
-    subscribes to ``grounding/updates`` (no service of these benchmarks does). ``record`` gets the
-    view's CPU time (s) and the size of its recording (bytes)."""
-    cmd = [sys.executable, "-m", "deploy.cli", "view", "--save", str(rrd), "--connect", endpoint, *flags]
-    if namespace:
-        cmd += ["--namespace", namespace]
+    """``groundling view --save rrd [flags]`` on ``endpoint`` until the block ends (``flags`` "sub":
+    a bare subscriber to the view's keys instead); ready once it subscribes to
+    ``grounding/updates`` (no service of these benchmarks does). ``record`` gets the view's CPU
+    time (s) and the size of its recording (bytes)."""
+    if flags == "sub":
+        cmd = [sys.executable, "-c", _SUBSCRIBER, endpoint, namespace or ""]
+    else:
+        cmd = [sys.executable, "-m", "deploy.cli", "view", "--save", str(rrd), "--connect", endpoint, *flags]
+        if namespace:
+            cmd += ["--namespace", namespace]
     log = open(rrd.with_suffix(".log"), "wb")
     proc = subprocess.Popen(cmd, cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)), stdout=log,
                             stderr=subprocess.STDOUT)
@@ -362,7 +380,8 @@ def main(argv=None) -> int:
     p.add_argument("--blocks", type=int, default=4, help="blocks; each runs every condition once")
     p.add_argument("--conditions", nargs="+", choices=list(CONDITIONS), default=["off", "view", "raw"],
                    help="off: no view; view: groundling view --save; raw: the same with --no-segments; "
-                        "busy: no view, a process spending --busy of a core")
+                        "sub: a bare Zenoh subscriber to the view's keys; busy: no view, a process spending --busy "
+                        "of a core")
     p.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 4)), help="mOSD learn scenes")
     p.add_argument("--rounds", type=int, default=1, help="cold frames of each scene per perception block")
     p.add_argument("--situations", type=int, default=1000, help="situations per clustering block")
