@@ -3,12 +3,15 @@ clustering service processes spend per situation, with no view and with ``ground
 --save`` connected to the same router (as a separate process, as a user runs it).
 
     .venv/bin/python benchmarks/bench_view_overhead.py [--blocks 4] [--conditions off view raw]
-        [--scenes 0 4 8 ...] [--rounds 1] [--situations 1000] [--rate 50] [--window 100]
+        [--stages perception clustering] [--scenes 0 4 8 ...] [--rounds 1] [--situations 1000]
+        [--rate 50] [--window 100] [--busy 1.0]
 
 Conditions: ``off`` no view; ``view`` ``groundling view --save FILE`` (it segments each cloud in
-its own process); ``raw`` the same with ``--no-segments``. Each block runs every condition once,
-the order rotated block by block (off view raw, view raw off, ...), so that all conditions see
-about the same machine load.
+its own process); ``raw`` the same with ``--no-segments``; ``sub`` a bare Zenoh client subscribed
+to the view's keys (the view's place on the router, nothing done with the messages); ``busy`` no
+view, a process spending ``--busy`` of a core (a CPU load in place of a viewer). Each block runs
+every condition once, the order rotated block by block (off view raw, view raw off, ...), so that
+all conditions see about the same machine load.
 
 Perception: ``perception_service_timing.bench_service`` (``bench_perception.py``'s through-the-service run:
 cold mOSD frames put on ``robot/cloud`` to their ``features/object``, one fresh service per
@@ -17,12 +20,15 @@ the put to the arrival of the features. Clustering: ``benchmarks/bench_clusterin
 steady-rate run (:func:`run`: ``features/*`` put at ``--rate`` per second to their
 ``percepts/clusters``): the service's CPU time read from /proc at the first ``features/object``
 and at every ``percepts/clusters`` (a 10 ms clock tick), per situation over windows of
-``--window`` situations. Wall latency (put to answer) is printed too, with the load average; the
-view's own CPU time is read before it is stopped.
+``--window`` situations; its CPU per situation by thread (Zenoh's named threads apart from
+CPython's), and how many situations each of its runs clustered together (from its situations
+log: a service that is behind clusters what queued up in one run). Wall latency (put to answer)
+is printed too, with the load average; the view's own CPU time is read before it is stopped.
 
 Prints per condition the median CPU time per situation, its ratio to ``off`` with a 95 %
 bootstrap interval (resampling frames, or clustering windows, within each condition), and the
-per-block ratios (each block's median against the same block's ``off``).
+per-block ratios (each block's median against the same block's ``off``); for clustering, the
+situations per run and their rank correlation with the CPU per situation over every block.
 """
 
 from __future__ import annotations
