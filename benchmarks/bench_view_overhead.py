@@ -484,8 +484,8 @@ def main(argv=None) -> int:
                 lost[cond] += n_lost
                 views[cond].append({"perception": rec_p, "clustering": {k: v for k, v in rec_c.items() if k != "cpu"}})
                 load.append(os.getloadavg()[0])
-                threads = " ".join(f"{k} {v * 1e3:.2f}" for k, v in sorted(blk["ct"][cond].items(), key=lambda kv: -kv[1])
-                                   if v >= 5e-5)
+                by_cpu = sorted(blk["ct"][cond].items(), key=lambda kv: -kv[1])
+                threads = " ".join(f"{k} {v * 1e3:.2f}" for k, v in by_cpu if v >= 5e-5)
                 print(f"block {b} {cond:>4}: perception CPU {np.median(got['cpu'] or [np.nan]) * 1e3:.0f} ms/frame "
                       f"(wall {np.median(got['latency'] or [np.nan]) * 1e3:.0f} ms), clustering CPU "
                       f"{np.median(cpu) * 1e3:.2f} ms/situation (wall {np.nanmedian(latency) * 1e3:.0f} ms, "

@@ -4,9 +4,10 @@ A Zenoh subscriber to one namespace's keys that logs, on the timeline ``situatio
 which situations were first seen):
 
 * ``scene/cloud``: the camera's points, coloured by segment (``class_id`` 0 the rest of the scene,
-  in the camera's colours, 1 the table, 2 + k object k, each in a colour of its own). The segments are computed here, from the same cloud, by the
-  perception core perception runs (:class:`services.perception.pipeline.PerceptionPipeline`,
-  default settings): the stack publishes no points, and the view's cost stays in the view.
+  in the camera's colours, 1 the table, 2 + k object k, each in a colour of its own). The view
+  computes the segments itself, from the same cloud, with the perception core perception runs
+  (:class:`services.perception.pipeline.PerceptionPipeline`, default settings): the stack
+  publishes no points, and the view's cost stays in the view.
 * ``scene/objects/shape`` and ``scene/objects/color``: each object's points once the situation is
   clustered, ``class_id`` the object's own shape and colour percept (contract v2's ``objects`` in
   PerceptClusters; without it, a single-object scene's percepts); an annotation context names a
