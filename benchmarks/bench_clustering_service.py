@@ -22,7 +22,6 @@ import os
 import socket
 import subprocess
 import sys
-import tarfile
 import tempfile
 import threading
 import time
@@ -39,6 +38,7 @@ from common.keys import Keys  # noqa: E402
 from common.messages import ActionFeatures, ObjectFeature, ObjectFeatures, PerceptClusters, decode, encode  # noqa: E402
 from common.zenoh_config import build_config  # noqa: E402
 from experiments.synthetic import separated  # noqa: E402
+from revision_tree import export_tree  # noqa: E402
 
 
 def free_port() -> int:
@@ -49,11 +49,7 @@ def free_port() -> int:
 
 def checkout(rev: str, into: Path) -> Path:
     """The tree of ``rev``, unpacked (no work tree of ours is touched)."""
-    archive = into / "tree.tar"
-    subprocess.run(["git", "-C", str(REPO), "archive", "-o", str(archive), rev], check=True)
-    with tarfile.open(archive) as t:
-        t.extractall(into / "tree", filter="data")
-    return into / "tree"
+    return export_tree(rev, into / "tree")
 
 
 def run(tree: Path, n: int, rate: float, state: Path, drain: float, attach=None) -> tuple[np.ndarray, int]:

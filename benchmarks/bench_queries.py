@@ -40,6 +40,7 @@ import numpy as np
 import zenoh
 
 from common.runtime import HelpFormatter
+from revision_tree import export_tree
 from common.zenoh_config import build_config
 from services.grounding.engine import CrossSituationalLearner
 from services.grounding.store import GroundingStore
@@ -134,10 +135,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(1)
     with tempfile.TemporaryDirectory(prefix="bench-queries-") as tmp:
         tmp = Path(tmp)
-        base_code = tmp / "baseline-code"
-        base_code.mkdir()
-        archive = subprocess.run(["git", "archive", args.baseline], cwd=REPO, check=True, capture_output=True).stdout
-        subprocess.run(["tar", "-x", "-C", str(base_code)], input=archive, check=True)
+        base_code = export_tree(args.baseline, tmp / "baseline-code")
         snapshot(learner, tmp / "state-current")
         shutil.copytree(tmp / "state-current", tmp / "state-baseline")
         endpoint = f"tcp/127.0.0.1:{args.port}"

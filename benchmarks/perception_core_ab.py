@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from revision_tree import export_tree
+
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data" / "mosd-learn"
 
@@ -74,11 +76,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         base_root = Path(args.baseline)
         if not base_root.is_dir():
-            base_root = Path(tmp) / "baseline"
-            base_root.mkdir()
-            archive = subprocess.run(["git", "-C", str(REPO), "archive", args.baseline], capture_output=True,
-                                     check=True).stdout
-            subprocess.run(["tar", "-x", "-C", str(base_root)], input=archive, check=True)
+            base_root = export_tree(args.baseline, Path(tmp) / "baseline")
         roots = {"baseline": base_root, "ours": args.ours}
         got = {label: {"wall": [], "cpu": []} for label in roots}
         procs = {}

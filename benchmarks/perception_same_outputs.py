@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from revision_tree import export_tree
+
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data" / "mosd-learn"
 FIELDS = ("indices", "centroid", "extent", "n_points", "shape", "color")
@@ -134,11 +136,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         base_root = Path(args.baseline)
         if not base_root.is_dir():
-            base_root = Path(tmp) / "baseline"
-            base_root.mkdir()
-            archive = subprocess.run(["git", "-C", str(REPO), "archive", args.baseline], capture_output=True,
-                                     check=True).stdout
-            subprocess.run(["tar", "-x", "-C", str(base_root)], input=archive, check=True)
+            base_root = export_tree(args.baseline, Path(tmp) / "baseline")
         base = run_tree(base_root, args.scenes, sim_file, Path(tmp) / "base.pkl")
         ours = run_tree(args.ours, args.scenes, sim_file, Path(tmp) / "ours.pkl")
     diffs = compare(base, ours)

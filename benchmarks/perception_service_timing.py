@@ -13,7 +13,8 @@ import sys
 import time
 from pathlib import Path
 
-from perception_frames import DATA, REPO
+from perception_frames import DATA
+from revision_tree import export_tree
 from common.messages import ObjectFeatures, PointCloud, decode, encode
 from services.perception.pcd import read_pcd
 
@@ -33,12 +34,7 @@ def _cpu_seconds(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _code_root(revision: str, into: Path) -> Path:
-    """The repository's tree at git ``revision``, exported into ``into`` (``git archive``)."""
-    into.mkdir(parents=True, exist_ok=True)
-    archive = subprocess.run(["git", "-C", str(REPO), "archive", revision], capture_output=True, check=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
-    return into
+_code_root = export_tree
 
 
 def bench_service(scenes: list[int], rounds: int, roots: dict[str, Path], log_dir: Path,
