@@ -35,6 +35,17 @@ thing everywhere:
   above), at 0.1 (the default) it does not. A shape row without the size (308 values) is
   embedded as a plain histogram;
 
+* a colour histogram whose bins hold a hue x saturation grid with **hard saturation bins**
+  (``saturation_grid``; perception's layout, docs/perception.md) first gets each chromatic bin's
+  expected share of its saturation neighbours (:func:`share_saturation`), then the Hellinger
+  map. Hue and brightness are shared between neighbouring bins by perception; saturation is
+  not, and an object's colour whose saturation lies near a saturation edge falls on one side or
+  the other by its own small variation: pink's albedo saturation is 0.37-0.47 in the simulator,
+  the edge is at 0.467, and on scenario seed 123 the five pink objects of saturation 0.452-0.470
+  had 59-86 % of their pixels above it, the twenty of 0.370-0.443 at most 17 %. Bin for bin,
+  Hellinger puts the two groups up to sqrt 2 apart (all the mass moved), further than red is
+  from brown or white; the eps rule then kept them apart (six colour clusters);
+
 then histograms and vectors are reduced with **PCA** (centred, not whitened: whitening would
 blow the noise directions up to the same scale as the class structure) to the
 fewest components that explain ``variance`` of the variance, at most
@@ -53,6 +64,12 @@ HISTOGRAM = "histogram"
 VECTOR = "vector"
 SHAPE = "shape"
 VFH_LENGTH = 308
+# Perception's colour histogram: 12 hues x 3 saturations (hue-major), then 4 brightness bins.
+COLOR_GRID = (12, 3, 4)
+# A pixel's saturation is uniform within its bin as far as a hard bin can tell; linear
+# interpolation between bin centres (perception's rule for hue and brightness) would give each
+# neighbouring bin this share of it on average (the integral of t over [0, 1/2]).
+SATURATION_SHARE = 0.125
 # Sizes below a millimetre (a degenerate side) count as a millimetre: the logarithm stays finite.
 MIN_SIZE = 1e-3
 
@@ -75,6 +92,36 @@ def hellinger(x: np.ndarray) -> np.ndarray:
     total = x.sum(axis=1, keepdims=True)
     total[total == 0] = 1.0
     return np.sqrt(x / total)
+
+
+def share_saturation(x: np.ndarray, grid: tuple[int, int, int], share: float = SATURATION_SHARE) -> np.ndarray:
+    """Colour histograms with each chromatic bin's mass shared with its saturation neighbours.
+
+    Parameters
+    ----------
+    x : ndarray of shape (n, hues * saturations + greys)
+        Histograms whose first ``hues * saturations`` bins are a hue x saturation grid
+        (hue-major: bin ``hue * saturations + saturation``), the rest brightness bins (left as
+        they are).
+    grid : (hues, saturations, greys)
+    share : float
+        Part of a bin's mass given to each saturation neighbour; a bin at the grid's end keeps the
+        part it has no neighbour for.
+
+    Returns
+    -------
+    ndarray of shape (n, hues * saturations + greys), float64
+        Same row sums as ``x``.
+    """
+    hues, sats, _ = grid
+    x = np.asarray(x, dtype=np.float64)
+    g = x[:, :hues * sats].reshape(len(x), hues, sats)
+    out = g * (1.0 - 2.0 * share)
+    out[:, :, 1:] += share * g[:, :, :-1]
+    out[:, :, :-1] += share * g[:, :, 1:]
+    out[:, :, 0] += share * g[:, :, 0]
+    out[:, :, -1] += share * g[:, :, -1]
+    return np.hstack([out.reshape(len(x), hues * sats), x[:, hues * sats:]])
 
 
 def principal_axes(z: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -143,6 +190,10 @@ class Embedding:
         dimension is its own group (a per-dimension scale).
     vfh_weight : float
         ``"shape"`` only: weight of the VFH block against the size block.
+    saturation_grid : (hues, saturations, greys) or None
+        ``"histogram"`` only: histograms of ``hues * saturations + greys`` bins laid out so get
+        :func:`share_saturation` before the Hellinger map; histograms of another length, or
+        None, the Hellinger map alone.
     """
 
     kind: str = HISTOGRAM
@@ -151,6 +202,7 @@ class Embedding:
     fit_rows: int = 20000
     groups: tuple | None = None
     vfh_weight: float = 0.2
+    saturation_grid: tuple | None = None
 
     def fit(self, x: np.ndarray) -> "Embedding":
         """Fit the scaling and the PCA on ``x`` of shape (n, d)."""
@@ -226,6 +278,9 @@ class Embedding:
 
     def _scale(self, x: np.ndarray) -> np.ndarray:
         if self.kind == HISTOGRAM:
+            grid = self.saturation_grid
+            if grid is not None and x.shape[1] == grid[0] * grid[1] + grid[2]:
+                x = share_saturation(x, grid)
             return hellinger(x)
         return (x - self.mean_) / self.scale_
 

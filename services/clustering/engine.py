@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from .embedding import HISTOGRAM, SHAPE as SHAPE_KIND, VECTOR
+from .embedding import COLOR_GRID, HISTOGRAM, SHAPE as SHAPE_KIND, VECTOR
 from .modality import ModalityClusterer, ModalityConfig
 from .validation import ACTION_LENGTH, SHAPE_LENGTH, validate_situation
 
@@ -93,7 +93,7 @@ def default_configs(**overrides) -> dict[str, ModalityConfig]:
     per = {k: v for k, v in overrides.items() if k in MODALITIES}
     common = {k: v for k, v in overrides.items() if k not in MODALITIES}
     kinds = {SHAPE: SHAPE_KIND, COLOR: HISTOGRAM, ACTION: VECTOR}
-    base = {SHAPE: {}, COLOR: {}, ACTION: {"groups": ACTION_GROUPS}}
+    base = {SHAPE: {}, COLOR: {"saturation_grid": COLOR_GRID}, ACTION: {"groups": ACTION_GROUPS}}
     return {m: ModalityConfig(kind=kinds[m], **{**base[m], **common, **per.get(m, {})}) for m in MODALITIES}
 
 

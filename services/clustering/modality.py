@@ -44,6 +44,10 @@ class ModalityConfig:
         Shape kind: weight of the VFH against the table-frame size.
     groups : tuple of int or None
         Vector kind: the physical quantity of each dimension (shared scale).
+    saturation_grid : (hues, saturations, greys) or None
+        Histogram kind: the layout of a colour histogram with hard saturation bins, whose
+        chromatic bins then share mass with their saturation neighbours before the Hellinger map
+        (:func:`~services.clustering.embedding.share_saturation`); None: Hellinger alone.
     eps : float or None
         DBSCAN radius in embedded units (Hellinger distance for histograms,
         standard deviations for vectors); None: chosen from the data.
@@ -76,6 +80,7 @@ class ModalityConfig:
     kind: str = HISTOGRAM
     groups: tuple | None = None
     vfh_weight: float = 0.2
+    saturation_grid: tuple | None = None
     eps: float | None = None
     min_samples: int | None = None
     variance: float = 0.95

@@ -199,7 +199,8 @@ def model_sample(ids: np.ndarray, n: int, size: int, seed: int = 0) -> np.ndarra
 
 def _embedding(config) -> Embedding:
     return Embedding(kind=config.kind, variance=config.variance, max_components=config.max_components,
-                     groups=config.groups, vfh_weight=config.vfh_weight)
+                     groups=config.groups, vfh_weight=config.vfh_weight,
+                     saturation_grid=config.saturation_grid)
 
 
 def isolated(z: np.ndarray, min_samples: int, factor: float, distances: np.ndarray | None = None,
