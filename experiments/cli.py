@@ -21,6 +21,9 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--features-cache", metavar="DIR", default=None,
                         help="keep the rendered and perceived features in DIR, under a name that follows "
                              "the code, and reuse them")
+    parser.add_argument("--features", metavar="FILE", default=None,
+                        help="replay the features saved in FILE (a --features-cache file, made by any code: the "
+                             "very features an earlier run used) instead of rendering and perceiving the scenes")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                         help="processes rendering and perceiving the situations (one per CPU, at most 2)")
     parser.add_argument("--perfect-percepts", action="store_true",
@@ -77,10 +80,21 @@ def run(name: str, args: argparse.Namespace) -> int:
         print(f"--vocabulary {vocabulary} and --feedback take one object per scene (--objects 1); scenes of "
               f"several objects use the {DEFAULT_VOCABULARY} vocabulary without feedback", file=sys.stderr)
         return 2
+    features = None
+    if getattr(args, "features", None):
+        from experiments.features import load_features
+
+        try:
+            features = load_features(args.features, args.seed, use_marks=not args.automatic_split,
+                                     objects=objects, any_code=True)
+        except (OSError, KeyError, ValueError) as exc:
+            print(f"--features {args.features}: {exc}", file=sys.stderr)
+            return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     result = paper.run_experiment(args.orderings, args.seed, baseline=not args.no_baseline,
                                   use_marks=not args.automatic_split, progress=not args.quiet,
+                                  features=features,
                                   workers=args.workers, perfect_percepts=args.perfect_percepts,
                                   features_cache=args.features_cache, objects=objects, situations=situations,
                                   new_scenes=new_scenes, vocabulary=vocabulary, feedback=feedback)

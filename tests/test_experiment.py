@@ -207,3 +207,27 @@ def test_cli_writes_summary_and_figures_from_cached_features(features, reduced_r
         assert len(np.unique(image[..., :3].reshape(-1, 3).round(2), axis=0)) >= 8, name
     md = (out / "summary.md").read_text()
     assert "| proposed (refined) | all |" in md and "not run" in md
+
+
+def test_cli_replays_a_features_file_of_other_code(features, reduced_run, tmp_path, capsys, monkeypatch):
+    """``--features FILE``: the very features an earlier run used, whatever code made them; nothing
+    rendered, the same result as on those features; a file of another seed is refused."""
+    from experiments import cli
+
+    path = tmp_path / "earlier.npz"
+    with monkeypatch.context() as m:
+        m.setattr(features_mod, "features_code_digest", lambda: "earlier-code")
+        features_mod.save_features(path, 0, features)
+    for name in ("extract_features", "cached_features"):
+        monkeypatch.setattr(paper, name, lambda *a, **k: pytest.fail("rendered although --features was given"))
+    args = Namespace(out=str(tmp_path / "out"), orderings=1, seed=0, no_baseline=True, automatic_split=False,
+                     features_cache=None, features=str(path), json=True, quiet=True, workers=1,
+                     perfect_percepts=False, vocabulary="reconstructed", feedback=0.0)
+    assert cli.run("experiment", args) == 0
+    written = json.loads(capsys.readouterr().out)
+    first = reduced_run.orderings[0].splits["proposed"]
+    for split in ("all", "60/40"):
+        assert written["proposed"][split]["correct_mappings_per_ordering"] == [first[split].correct_mappings]
+    args.seed = 1
+    assert cli.run("experiment", args) == 2
+    assert "seed 0, not 1" in capsys.readouterr().err
