@@ -52,6 +52,25 @@ def test_a_confirmed_mapping_is_grounded_at_once():
     assert learner.mappings()["words"][sentence.tokens[-2]]["percept"] in perfect_percepts(combo)[:2]
 
 
+def test_a_confirmation_follows_its_situation_when_clustering_relabels_it():
+    """The tutor confirmed what the situation showed: a relabel of that situation (its cluster
+    split off under a new ID) carries the confirmation to the new percept, also across a restart."""
+    learner, situations = _learner(1)
+    combo, sentence = situations[0]
+    shape, word = perfect_percepts(combo)[0], sentence.tokens[-1]
+    assert learner.feedback("s0", word, [shape], True)
+    renamed = shape.replace("shape:", "shape:9")
+    assert learner.relabel("s0", [renamed if p == shape else p for p in perfect_percepts(combo)])
+    assert learner.mappings()["words"][word]["percept"] == renamed
+    restored = CrossSituationalLearner.from_state(learner.get_state())
+    assert restored.mappings()["words"][word]["percept"] == renamed
+    # a relabel of another situation showing the same percept leaves the confirmation where it is
+    learner.partial_fit("s1", [renamed] + perfect_percepts(combo)[1:], text=sentence.text)
+    pairs = dict(learner._feedback.pairs)
+    assert learner.relabel("s1", [renamed.replace("shape:9", "shape:8")] + perfect_percepts(combo)[1:])
+    assert learner._feedback.pairs == pairs
+
+
 def test_a_rejected_mapping_is_not_chosen_again_without_new_evidence():
     learner, situations = _learner(40)
     m = learner.mappings()

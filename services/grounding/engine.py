@@ -257,9 +257,12 @@ class CrossSituationalLearner:
         if set(new) == set(record.percepts):
             return False
         present = list(dict.fromkeys(record.raw))
+        old = list(record.percepts)
         self._counts.add(present, record.percepts, -1)
         self._counts.add(present, new)
         self._strategy.relabel(str(situation), record, new)
+        c = self._counts
+        self._feedback.relabel(str(situation), old, new, lambda p: c.percepts[p].partition(":")[0], c.wp)
         self._strategy.touch(present)
         self._senses.dirty.update(present)
         self._rare.heard.update(present)
@@ -313,7 +316,7 @@ class CrossSituationalLearner:
         if correct:
             ev = self._strategy.scores()
             ps = [max(ps, key=lambda p: (ev[u, p], -c.ranks().percept_rank[p]))]
-        self._feedback.add(u, ps, correct, c.wp)
+        self._feedback.add(u, ps, correct, c.wp, str(situation))
         self._grounding = None
         return True
 

@@ -34,7 +34,8 @@ def get_state(learner) -> dict:
         "situations": [[name, r.raw, r.percepts] + _contribution_state(r.contribution)
                        for name, r in learner._situations.items()],
         "stale": list(learner._strategy.stale),
-        "feedback": [[int(u), int(p), bool(ok), float(at)] for (u, p), (ok, at) in learner._feedback.pairs.items()],
+        "feedback": [[int(u), int(p), bool(ok), float(at), said_in]
+                     for (u, p), (ok, at, said_in) in learner._feedback.pairs.items()],
     }
     state.update(learner._strategy.get_state())
     return state
@@ -72,7 +73,9 @@ def set_state(learner, state: dict) -> None:
         learner._situations[str(name)] = record
     for record in learner._situations.values():  # in learning order, as partial_fit kept them
         learner._note_heard(list(dict.fromkeys(record.raw)), record)
-    learner._feedback.pairs = {(int(u), int(p)): [bool(ok), float(at)] for u, p, ok, at in state.get("feedback", [])}
+    # A pair saved without its situation (an older state) stays where it was said.
+    learner._feedback.pairs = {(int(f[0]), int(f[1])): [bool(f[2]), float(f[3]), f[4] if len(f) > 4 else None]
+                               for f in state.get("feedback", [])}
     learner._n_situations = int(state["n_situations"])
     learner._strategy.stale = dict.fromkeys(str(n) for n in state.get("stale", []))
 
