@@ -40,22 +40,22 @@ class TutorFeedback:
             self.pairs.pop((unit, p), None)
             self.pairs[(unit, p)] = [bool(correct), float(wp[unit, p]), situation]
 
-    def relabel(self, situation: str, old: list[int], new: list[int], modality_of, wp: np.ndarray) -> bool:
+    def relabel(self, situation: str, old: list[int], new: list[int], modality_of, wp: np.ndarray) -> None:
         """``situation``'s percepts went from ``old`` to ``new`` (indices; ``modality_of(p)`` the
         modality of percept ``p``): its pairs on a percept it lost move to its new percept of that
-        modality (a rejection's ``WP`` mark taken anew there). True when any pair moved."""
+        modality (a rejection's ``WP`` mark taken anew there). A pair stays where it is when the
+        situation now has several percepts of that modality (a scene learned from the union of its
+        objects): which one the tutor meant is not known."""
         gone = set(old) - set(new)
-        moved = False
         for (u, p), (ok, at, said_in) in list(self.pairs.items()):
             if said_in != situation or p not in gone:
                 continue
             there = [q for q in new if modality_of(q) == modality_of(p)]
+            if len(there) != 1:
+                continue
             del self.pairs[(u, p)]
-            moved = True
-            if len(there) == 1:
-                self.pairs.pop((u, there[0]), None)
-                self.pairs[(u, there[0])] = [ok, float(wp[u, there[0]]) if not ok else at, situation]
-        return moved
+            self.pairs.pop((u, there[0]), None)
+            self.pairs[(u, there[0])] = [ok, float(wp[u, there[0]]) if not ok else at, situation]
 
     def rules(self, wp: np.ndarray) -> tuple[dict[int, int], set[tuple[int, int]]]:
         """The confirmed pairs (unit -> percept) and the rejections still standing (no new
