@@ -14,9 +14,15 @@ client session, round trip timed (``session.get`` until the reply):
 * ``interpret``: the same instruction again and again;
 * ``interpret distinct``: a different instruction each time;
 * ``echo``: a queryable in its own process answering 100 constant bytes, the floor that Zenoh's
-  round trip on loopback sets on this machine at this moment.
+  round trip on loopback sets on this machine at this moment; ``echo lexicon-sized``: the same
+  answering as many bytes as the whole lexicon, the floor for moving that answer.
 
-    python benchmarks/bench_queries.py [--words 5000] [--queries 200] [--baseline cf46f0d]
+Each is read two ways, alternating: as a plain ``session.get`` (its default consolidation holds a
+reply back until the query's final message, since it would keep only the latest per key), and
+as a client wanting the answer soonest reads it, ``consolidation=NONE`` and the first reply
+(one service answers each key, so there is nothing to consolidate).
+
+    python benchmarks/bench_queries.py [--words 5000] [--queries 200] [--baseline c7726a5]
 
 Prints the median and p90 ms of each, and the ratio baseline / current. First, in-process, what
 the read path costs the worker per change at that size: ``mappings()`` (what the worker computed
@@ -41,12 +47,13 @@ import zenoh
 
 from common.runtime import HelpFormatter
 from revision_tree import export_tree
+from common.wire import packb
 from common.zenoh_config import build_config
 from services.grounding.engine import CrossSituationalLearner
 from services.grounding.store import GroundingStore
 
 REPO = Path(__file__).resolve().parents[1]
-BASELINE = "cf46f0d"  # the last commit before queries were answered from views
+BASELINE = "c7726a5"  # reads today's learner state (cf46f0d, the last commit before views, reads only its own)
 
 
 def train(n_words: int, seed: int = 0, hearings: int = 4) -> CrossSituationalLearner:
@@ -93,15 +100,24 @@ def wait_ready(session: zenoh.Session, namespace: str, proc: subprocess.Popen, l
 ECHO = """
 import sys, time, zenoh
 from common.zenoh_config import build_config
-with zenoh.open(build_config("client", connect=[sys.argv[1]])) as s:
-    q = s.declare_queryable("echo/grounding/mappings", lambda q: q.reply(q.key_expr, bytes(100)))
-    tok = s.liveliness().declare_token("echo/services/grounding")
+endpoint, namespace, size = sys.argv[1], sys.argv[2], int(sys.argv[3])
+with zenoh.open(build_config("client", connect=[endpoint])) as s:
+    answer = bytes(size)
+    q = s.declare_queryable(namespace + "/grounding/mappings", lambda q: q.reply(q.key_expr, answer))
+    tok = s.liveliness().declare_token(namespace + "/services/grounding")
     sys.stdin.read()
 """
 
 
-def timed_get(session: zenoh.Session, selector: str) -> float:
+def timed_get(session: zenoh.Session, selector: str, first: bool = False) -> float:
+    """Seconds from ``get`` to the answer: all replies (``first`` False) or the first one, unconsolidated."""
     t0 = time.perf_counter()
+    if first:
+        reply = session.get(selector, timeout=10.0, consolidation=zenoh.ConsolidationMode.NONE).recv()
+        dt = time.perf_counter() - t0
+        if reply.ok is None:
+            raise RuntimeError(f"{selector}: error reply")
+        return dt
     replies = list(session.get(selector, timeout=10.0))
     dt = time.perf_counter() - t0
     if len(replies) != 1 or replies[0].ok is None:
@@ -133,6 +149,7 @@ def main(argv=None) -> int:
     print("worker per change: " + ", ".join(f"{k} {1e3 * statistics.median(v):.1f} ms" for k, v in cost.items()),
           flush=True)
     rng = np.random.default_rng(1)
+    echoes = {"echo": 100, "echo-lexicon": len(packb(learner.mappings()))}
     with tempfile.TemporaryDirectory(prefix="bench-queries-") as tmp:
         tmp = Path(tmp)
         base_code = export_tree(args.baseline, tmp / "baseline-code")
@@ -143,8 +160,9 @@ def main(argv=None) -> int:
                 zenoh.open(build_config("client", connect=[endpoint])) as session:
             procs = {"current": start(REPO, tmp / "state-current", endpoint, "current", tmp / "current.log"),
                      "baseline": start(base_code, tmp / "state-baseline", endpoint, "baseline", tmp / "baseline.log"),
-                     "echo": subprocess.Popen([sys.executable, "-c", ECHO, endpoint], cwd=REPO, stdin=subprocess.PIPE,
-                                              env=dict(os.environ, PYTHONPATH=str(REPO)))}
+                     **{ns: subprocess.Popen([sys.executable, "-c", ECHO, endpoint, ns, str(size)], cwd=REPO,
+                                             stdin=subprocess.PIPE, env=dict(os.environ, PYTHONPATH=str(REPO)))
+                        for ns, size in echoes.items()}}
             try:
                 for ns, p in procs.items():
                     wait_ready(session, ns, p, tmp / f"{ns}.log")
@@ -157,20 +175,27 @@ def main(argv=None) -> int:
                     "interpret distinct": lambda i: "grounding/interpret?text=the " + " ".join(
                         words[int(j)] for j in rng.integers(0, len(words), 4)),
                 }
-                echo = [timed_get(session, "echo/grounding/mappings") for _ in range(args.queries)]
-                print(f"echo (Zenoh round trip floor): median {1e3 * statistics.median(echo):.2f} ms, "
-                      f"p90 {1e3 * float(np.percentile(echo, 90)):.2f}")
-                print(f"{'query':<20} {'current ms':>11} {'p90':>7} {'baseline ms':>12} {'p90':>7} {'ratio':>7}")
+                for ns, size in echoes.items():
+                    echo = {False: [], True: []}
+                    for i in range(2 * args.queries):
+                        echo[bool(i % 2)].append(timed_get(session, f"{ns}/grounding/mappings", first=bool(i % 2)))
+                    print(f"echo of {size:,} B (Zenoh's round trip floor): " + "; ".join(
+                        f"{('get', 'first reply')[first]} median {1e3 * statistics.median(t):.2f} ms, "
+                        f"p90 {1e3 * float(np.percentile(t, 90)):.2f}" for first, t in echo.items()))
+                print(f"{'query':<20} {'current ms':>11} {'p90':>7} {'baseline ms':>12} {'p90':>7} {'ratio':>7}"
+                      f" {'first reply ms':>15} {'p90':>7}")
                 for kind, selector in kinds.items():
-                    times = {"current": [], "baseline": []}
+                    times = {"current": [], "baseline": [], "first": []}
                     for i in range(args.queries):
                         sel = selector(i)
                         for ns in (("current", "baseline") if i % 2 else ("baseline", "current")):
                             times[ns].append(timed_get(session, f"{ns}/{sel}"))
+                        times["first"].append(timed_get(session, f"current/{sel}", first=True))
                     med = {ns: 1e3 * statistics.median(t) for ns, t in times.items()}
                     p90 = {ns: 1e3 * float(np.percentile(t, 90)) for ns, t in times.items()}
                     print(f"{kind:<20} {med['current']:>11.2f} {p90['current']:>7.2f} {med['baseline']:>12.2f} "
-                          f"{p90['baseline']:>7.2f} {med['baseline'] / med['current']:>7.1f}", flush=True)
+                          f"{p90['baseline']:>7.2f} {med['baseline'] / med['current']:>7.1f} {med['first']:>15.2f} "
+                          f"{p90['first']:>7.2f}", flush=True)
             finally:
                 for p in procs.values():
                     p.terminate()

@@ -146,7 +146,9 @@ def put_confirmed(session: zenoh.Session, conf: zenoh.Config, key: str, payload:
 
 def get_one(session: zenoh.Session, selector: str, timeout: float) -> dict:
     """The first answer to ``selector`` as a map; raises LookupError on silence or an error reply."""
-    for reply in session.get(selector, timeout=timeout):
+    # One service answers each key: unconsolidated, the first reply arrives without waiting for
+    # the query's final message.
+    for reply in session.get(selector, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
         if reply.ok is not None:
             return unpackb(reply.ok.payload.to_bytes())
         payload = reply.err.payload.to_bytes()
