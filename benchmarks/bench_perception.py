@@ -40,6 +40,11 @@ medians come from the same machine load. Beside them: the reference figures the 
 against (68 ms through the service, cold frames; PCL's tools 1.5 s), and this run's PCL tools
 unless ``--no-tools``.
 
+``--core-beside`` also runs each of this tree's service frames in the benchmark's own process right
+after the service (decode -> pipeline -> encode, as the worker does): the service's CPU per frame
+(from the threads' nanosecond run times: the process, its worker thread, the others) and the
+core's then come from the same frames under the same load, medians of both.
+
 ``--profile`` adds a per-step breakdown of our pipeline (timers around plane, segmentation and
 its steps, walls, VFH, colour, decode, encode; measured in a separate run so that the timers do
 not slow the figures above) and the top functions of a cProfile run. ``--blas-threads 1`` limits
@@ -97,6 +102,9 @@ def main() -> int:
                     help="cold frames of each scene through the service process (0: skip)")
     ap.add_argument("--baseline", default=None, metavar="REV",
                     help="also run the service of git revision REV (git archive), frame by frame beside ours")
+    ap.add_argument("--core-beside", action="store_true",
+                    help="with --service-rounds: after each of this tree's service frames, also decode, process and "
+                         "encode the same payload in this process (the core's CPU on the same frames, same load)")
     ap.add_argument("--json", type=Path, default=None, metavar="FILE", help="also write the figures as JSON")
     args = ap.parse_args()
     if not DATA.is_dir():
@@ -232,7 +240,8 @@ def report_service(args, pcl_wall_ms: float | None) -> dict:
         if args.baseline:
             roots["baseline"] = _code_root(args.baseline, Path(tmp) / "baseline")
         load0 = os.getloadavg()
-        got = bench_service(args.scenes, args.service_rounds, roots, Path(tmp))
+        got = bench_service(args.scenes, args.service_rounds, roots, Path(tmp),
+                            core_beside="ours" if args.core_beside else None)
         load1 = os.getloadavg()
     n = len(args.scenes) * args.service_rounds
     print(f"\nthrough the service: python -m services.perception behind an in-process Zenoh router on loopback, "
@@ -249,6 +258,24 @@ def report_service(args, pcl_wall_ms: float | None) -> dict:
         cpu = float(np.mean(r["cpu"])) * 1e3 if r["cpu"] else float("nan")
         print(f"  {name:40s} {med:10.1f} {p90:8.1f} {cpu:8.1f}  {r['objects'][:len(args.scenes)]}")
         figures[label] = {"median_ms": med, "p90_ms": p90, "cpu_ms": cpu, "objects": r["objects"]}
+    threads = [(label, r) for label, r in got.items() if r["process_cpu"]]
+    if threads:
+        print(f"  CPU per frame from the threads' run times (ns), medians over the frames, ms:")
+        print(f"  {'service':40s} {'process':>8s} {'worker':>8s} {'others':>8s} {'core here':>10s} "
+              f"{'process - core':>15s}")
+        for label, r in threads:
+            name = "ours (this tree)" if label == "ours" else f"baseline ({args.baseline})"
+            row = {k: med_ms(r[k]) for k in ("process_cpu", "worker_cpu", "other_cpu")}
+            line = f"  {name:40s} {row['process_cpu']:8.1f} {row['worker_cpu']:8.1f} {row['other_cpu']:8.1f}"
+            if r["core_cpu"]:
+                row["core_cpu"] = med_ms(r["core_cpu"])
+                row["process_minus_core"] = med_ms(np.subtract(r["process_cpu"], r["core_cpu"]))
+                line += f" {row['core_cpu']:10.1f} {row['process_minus_core']:15.1f}"
+            print(line)
+            figures[label].update({f"{k}_median_ms": v for k, v in row.items()})
+        print("  (worker: the thread that decodes, runs the pipeline, encodes and publishes; others: Zenoh's threads "
+              "and the callback that copies the payload out; core here: the same payload decoded, processed and "
+              "encoded in this process right after, the pipeline a copy of a fresh one)")
     ours = figures["ours"]["median_ms"]
     if "baseline" in got:
         ratio = figures["baseline"]["median_ms"] / ours

@@ -23,6 +23,25 @@ from services.perception.pcd import read_pcd
 #: tools on the same work (measured on another machine, so printed beside, never compared).
 REFERENCE_SERVICE_MS = 68.0
 REFERENCE_PCL_MS = 1500.0
+#: Seconds waited after a frame's features arrive before its CPU time is read: the service copies
+#: the next situation's pipeline then (about a millisecond).
+SPARE_COPY_WAIT = 0.01
+
+
+def _thread_runtimes(pid: int) -> dict[int, float]:
+    """CPU time (s, nanosecond resolution) of each thread of process ``pid``, by thread id, from
+    ``/proc/<pid>/task/<tid>/schedstat``; empty where unreadable (no schedstats in the kernel)."""
+    out = {}
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return out
+    for task in tasks:
+        try:
+            out[int(task.name)] = int((task / "schedstat").read_text().split()[0]) / 1e9
+        except (OSError, ValueError, IndexError):
+            continue  # a thread that ended meanwhile
+    return out
 
 
 def _cpu_seconds(pid: int) -> float | None:
@@ -38,7 +57,7 @@ _code_root = export_tree
 
 
 def bench_service(scenes: list[int], rounds: int, roots: dict[str, Path], log_dir: Path,
-                  timeout: float = 60.0, attach=None) -> dict:
+                  timeout: float = 60.0, attach=None, core_beside: str | None = None) -> dict:
     """Cold frames through real perception service processes, one per code root, side by side.
 
     An in-process Zenoh router listens on a free loopback port; each root's ``python -m
@@ -49,12 +68,21 @@ def bench_service(scenes: list[int], rounds: int, roots: dict[str, Path], log_di
     frame by frame (the order swapped each round) so that both see the same machine load; the
     first frame of each is a warm-up and not counted. ``attach(endpoint)``, when given, is a
     context manager held while the services run (another client of the router: a viewer).
+    ``core_beside``, a label whose root is this process's code: right after each of that service's
+    frames, the same payload is decoded, processed (a copy of a fresh pipeline, as the service
+    does) and encoded in this process, so that the service's CPU per frame and the core's come
+    from the same frames under the same load.
 
     Returns
     -------
     figures : dict
         Per label: ``latency`` (s per frame), ``cpu`` (s of the service process per frame, every
-        thread; empty where /proc is unreadable), ``objects`` (per frame).
+        thread, in clock ticks; empty where /proc is unreadable), ``objects`` (per frame); from the
+        threads' nanosecond run times where the kernel keeps them (else empty): ``process_cpu``
+        (s per frame, every thread), ``worker_cpu`` (the thread that ran longest over the run: the
+        worker that decodes, runs the pipeline, encodes and publishes) and ``other_cpu`` (the
+        others: Zenoh's threads, the callback that copies the payload out); with ``core_beside``,
+        ``core_cpu`` (s of this process's thread per frame for the same payload).
     """
     import socket
     import threading
@@ -69,7 +97,10 @@ def bench_service(scenes: list[int], rounds: int, roots: dict[str, Path], log_di
         sock.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{sock.getsockname()[1]}"
     clouds = {s: read_pcd(DATA / f"learn{s}.pcd") for s in scenes}
-    out = {label: {"latency": [], "cpu": [], "objects": []} for label in roots}
+    out = {label: {"latency": [], "cpu": [], "objects": [], "process_cpu": [], "worker_cpu": [], "other_cpu": [],
+                   "core_cpu": []} for label in roots}
+    threads: dict[str, list[dict[int, float]]] = {label: [] for label in roots}  # per frame, by thread id
+    core = _core_frame() if core_beside else None
     procs, logs = {}, {}
     with zenoh.open(build_config("router", listen=[endpoint])), \
             zenoh.open(build_config("client", connect=[endpoint])) as session, \
@@ -112,15 +143,26 @@ def bench_service(scenes: list[int], rounds: int, roots: dict[str, Path], log_di
                                                 height=cloud.height, colors=cloud.colors, stamp=time.time(),
                                                 viewpoint=[float(x) for x in cloud.origin]))
                     cpu0 = _cpu_seconds(procs[label].pid)
+                    run0 = _thread_runtimes(procs[label].pid)
                     t0 = time.perf_counter()
                     publishers[label].put(payload)
                     with done:
                         if not done.wait_for(lambda: situation in arrived, timeout):
                             raise RuntimeError(f"no features/object for {situation} within {timeout} s")
                         t1, n_objects = arrived.pop(situation)
+                    # The service copies the next situation's pipeline once the features are out:
+                    # part of its work per frame, so waited for before the reading.
+                    time.sleep(SPARE_COPY_WAIT)
                     cpu1 = _cpu_seconds(procs[label].pid)
+                    run1 = _thread_runtimes(procs[label].pid)
+                    if label == core_beside:
+                        core_cpu = core(payload)
                     if r < 0:
                         continue
+                    if run0 and run1:
+                        threads[label].append({tid: t - run0.get(tid, 0.0) for tid, t in run1.items()})
+                    if label == core_beside:
+                        out[label]["core_cpu"].append(core_cpu)
                     out[label]["latency"].append(t1 - t0)
                     out[label]["objects"].append(n_objects)
                     if cpu0 is not None and cpu1 is not None:
@@ -140,6 +182,33 @@ def bench_service(scenes: list[int], rounds: int, roots: dict[str, Path], log_di
                     proc.wait(10)
             for log in logs.values():
                 log.close()
+    for label, frames in threads.items():
+        if not frames:
+            continue
+        busiest = max({tid for f in frames for tid in f}, key=lambda tid: sum(f.get(tid, 0.0) for f in frames))
+        for f in frames:
+            total = sum(f.values())
+            out[label]["process_cpu"].append(total)
+            out[label]["worker_cpu"].append(f.get(busiest, 0.0))
+            out[label]["other_cpu"].append(total - f.get(busiest, 0.0))
     return out
+
+
+def _core_frame():
+    """``frame(payload) -> s``: this thread's CPU time to decode, process and encode ``payload`` as the
+    service's worker does (a copy of a fresh pipeline per situation), with this process's code."""
+    import copy
+
+    from services.perception import node
+    from services.perception.pipeline import PerceptionPipeline
+
+    initial = PerceptionPipeline()
+
+    def frame(payload: bytes) -> float:
+        c0 = time.thread_time()
+        node.process_cloud(node.decode_cloud(payload), copy.deepcopy(initial))
+        return time.thread_time() - c0
+
+    return frame
 
 
