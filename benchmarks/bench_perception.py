@@ -261,8 +261,9 @@ def report_service(args, pcl_wall_ms: float | None) -> dict:
     threads = [(label, r) for label, r in got.items() if r["process_cpu"]]
     if threads:
         print(f"  CPU per frame from the threads' run times (ns), medians over the frames, ms:")
-        print(f"  {'service':40s} {'process':>8s} {'worker':>8s} {'others':>8s} {'core here':>10s} "
-              f"{'process - core':>15s}")
+        beside = any(r["core_cpu"] for _, r in threads)
+        print(f"  {'service':40s} {'process':>8s} {'worker':>8s} {'others':>8s}"
+              + (f" {'core here':>10s} {'process - core':>15s}" if beside else ""))
         for label, r in threads:
             name = "ours (this tree)" if label == "ours" else f"baseline ({args.baseline})"
             row = {k: med_ms(r[k]) for k in ("process_cpu", "worker_cpu", "other_cpu")}
@@ -274,8 +275,9 @@ def report_service(args, pcl_wall_ms: float | None) -> dict:
             print(line)
             figures[label].update({f"{k}_median_ms": v for k, v in row.items()})
         print("  (worker: the thread that decodes, runs the pipeline, encodes and publishes; others: Zenoh's threads "
-              "and the callback that copies the payload out; core here: the same payload decoded, processed and "
-              "encoded in this process right after, the pipeline a copy of a fresh one)")
+              "and the callback that copies the payload out"
+              + ("; core here: the same payload decoded, processed and encoded in this process right after, the "
+                 "pipeline a copy of a fresh one)" if beside else ")"))
     ours = figures["ours"]["median_ms"]
     if "baseline" in got:
         ratio = figures["baseline"]["median_ms"] / ours
