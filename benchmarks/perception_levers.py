@@ -39,6 +39,7 @@ from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 import numpy as np
 
 from perception_frames import DATA, cloud_payload
+from common.runtime import HelpFormatter
 from services.perception import node, table_size
 from services.perception.pipeline import PerceptionPipeline, PipelineConfig
 
@@ -241,7 +242,7 @@ def idle_before_frames(payloads: dict, rounds: int, pause: float = 0.05) -> None
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(formatter_class=HelpFormatter, description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, nargs="+", default=list(range(0, 45, 4)), help="mOSD learn scene numbers")
     ap.add_argument("--rounds", type=int, default=2, help="counted rounds over the scenes (after one warm-up)")
     ap.add_argument("--f1-stride", type=int, default=None, metavar="S",
