@@ -31,6 +31,10 @@ from .embedding import HISTOGRAM
 from .identities import NOISE, match_ids
 from .refit import BackgroundRefit, FitInfo, Model, fit_model
 
+#: A merge is checked by a fresh refit once the store has grown by this share of ``refit_growth``
+#: since the live model's fit (:meth:`ModalityClusterer._merge_to_confirm`).
+MERGE_CHECK_GROWTH = 0.2
+
 
 @dataclass
 class ModalityConfig:
@@ -193,6 +197,36 @@ class ModalityClusterer:
                 self._pending.attach(lambda: self.features, c.background)
             self._pending.stored()
 
+    def _merge_to_confirm(self, previous: np.ndarray, ids: np.ndarray) -> bool:
+        """Did this update join clusters that a refit of the store as it stands has not seen? Then
+        that refit starts now, to be swapped in at the next update.
+
+        The live model's ``eps`` lies in the gap between clusters of the percepts it was fitted
+        on; percepts inserted since (by the worker, or by a refit catching up before its swap) can
+        fill that gap, so a merge made by insertion may be one a refit of today's store would not
+        make: two actions of seed 0's three-object scenes, apart in every refit from 159 to 275
+        percepts, were joined at 249 by the refit of 199 caught up to 249. A merge counts when an
+        ID held by earlier percepts is gone from them all and they now hold IDs that existed
+        before; it is only checked once the store has grown by ``MERGE_CHECK_GROWTH`` of
+        ``refit_growth`` since the live model's fit, so a merge a fresh refit makes stands.
+        """
+        c = self.config
+        if self._in_place() or self.n < self.fit_info.n * (1.0 + c.refit_growth * MERGE_CHECK_GROWTH):
+            return False
+        old = len(previous)
+        before = np.unique(previous[previous != NOISE])
+        now = ids[:old]
+        gone = before[~np.isin(before, now)]
+        if len(gone) == 0:
+            return False
+        heirs = now[np.isin(previous, gone) & (now != NOISE)]
+        if len(heirs) == 0 or not np.isin(heirs, before).all():
+            return False
+        if self._pending is not None:
+            self._pending.cancel()
+        self._pending = BackgroundRefit(self._fit(), lambda: self.features, self.n, self.n + 1, c.background)
+        return True
+
     def _extend_ids(self, labels: np.ndarray) -> np.ndarray:
         """IDs when no earlier percept's label changed: what :func:`match_ids` gives then (each
         earlier cluster keeps its ID; a new percept takes its cluster's, a new cluster a fresh
@@ -245,6 +279,10 @@ class ModalityClusterer:
             clustered = np.flatnonzero(labels != NOISE)
             first = np.unique(labels[clustered], return_index=True)[1]
             self._id_of = dict(zip(labels[clustered[first]].tolist(), ids[clustered[first]].tolist()))
+            if self._merge_to_confirm(previous, ids):
+                # Held until the refit: the earlier percepts keep their IDs; a new percept keeps
+                # the one it was given (a merged cluster's ID is one of the joined clusters').
+                ids[:len(previous)] = previous
         self._labels = labels
         held = np.zeros(len(ids), dtype=np.int64)  # runs held so far, for the percepts that keep their ID
         held[:len(previous)] = np.where(ids[:len(previous)] == previous, tenure, 0)
