@@ -36,6 +36,7 @@ from common.wire import ContractError
 from .engine import ClusteringEngine, RepeatedSituation, default_configs
 from .join import JoinBuffer
 from .modality import ModalityConfig
+from .refit import shutdown_pool, start_pool
 from .state import ClusteringState
 
 _STOP = object()
@@ -94,6 +95,10 @@ class ClusteringNode:
             if n:
                 log.info("restored %d situations (revision %d) from %s", n, self.engine.revision, state_dir)
         self.join = JoinBuffer(wait, max_bytes=max_pending_bytes)
+        try:
+            start_pool()  # before the service says it is ready, so the first refit does not wait for it
+        except Exception as exc:  # refits then wait for the process, or run in place without one
+            log.warning("the refit process is not ready: %s", exc)
         self._queue: queue.Queue = queue.Queue()
         if namespaces is None:
             self._pub = declare_publisher(session, keys.clusters)
@@ -298,6 +303,7 @@ class ClusteringNode:
             s.undeclare()
         self._queue.put(_STOP)
         self._worker.join(timeout=10)
+        shutdown_pool()  # a refit still computing is dropped: the snapshot's pending refit redoes it
         for pub in [self._pub] if self.namespaces is None else self._pubs.values():
             pub.undeclare()
         if self.state is not None:

@@ -44,7 +44,12 @@ restarted service replaying its log reaches the same state.
 
 from __future__ import annotations
 
+import logging
+import multiprocessing
+import os
 import threading
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Callable
 
@@ -54,6 +59,8 @@ from scipy.spatial.distance import pdist, squareform
 from .embedding import Embedding
 from .incremental import IncrementalDBSCAN
 from .parameters import ClusterTree, choose_eps, cluster_tree, default_min_samples, top_merge_level
+
+log = logging.getLogger("groundling.clustering.refit")
 
 
 @dataclass
@@ -292,16 +299,83 @@ def fit_model(config, x: np.ndarray, previous_clusters: int | None = None,
     return Model(emb, dbscan, info, member, anchor, config.model_size)
 
 
+# One child process computes every refit of this process's engines, one refit at a time: it shares
+# no GIL with the clustering worker (a refit's Python loops, run in a thread, held the worker's
+# situations back by the switch interval at every hand-over), and it runs at a lower priority, so
+# that on a loaded machine the worker's situations take the CPU first. Spawned, not forked.
+_POOL: ProcessPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+CHILD_NICENESS = 5
+_CHILD_BLAS = []
+
+
+def _child_init() -> None:
+    try:
+        os.nice(CHILD_NICENESS)
+    except OSError:  # not permitted here: the refit still runs, at the parent's priority
+        pass
+    # As the engine's process: one BLAS thread, so that a refit gives the same model in the child
+    # as in place (and does not spin a second thread against the worker).
+    from threadpoolctl import ThreadpoolController
+
+    _CHILD_BLAS.append(ThreadpoolController().limit(limits=1))
+    from . import refit  # noqa: F401  (what a refit unpickles and runs, imported before the first)
+
+
+def refit_pool() -> ProcessPoolExecutor:
+    """The process refits run in (spawned on first use, one child)."""
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None:
+            _POOL = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_child_init)
+        return _POOL
+
+
+def _ready() -> int:
+    return os.getpid()
+
+
+def start_pool(timeout: float | None = 60.0) -> None:
+    """Start the refit process now and wait until it can take a refit (it imports numpy, scipy and
+    scikit-learn: seconds on a loaded machine, which the first refit would otherwise wait for).
+
+    Raises
+    ------
+    concurrent.futures.TimeoutError
+        Not ready within ``timeout`` seconds (it goes on starting; refits then wait for it).
+    """
+    refit_pool().submit(_ready).result(timeout)
+
+
+def shutdown_pool() -> None:
+    """Stop the refit process without waiting for a refit it is computing (its result is dropped;
+    a restored engine computes it again)."""
+    global _POOL
+    with _POOL_LOCK:
+        pool, _POOL = _POOL, None
+    if pool is None:
+        return
+    processes = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        proc.terminate()
+    for proc in processes:
+        proc.join(5)
+
+
 class BackgroundRefit:
-    """A refit computed in a thread, caught up with the store, handed over at ``swap_at``.
+    """A refit computed in the refit process, caught up with the store, handed over at ``swap_at``.
 
     Parameters
     ----------
     fit : callable
         ``fit(x) -> Model`` for raw features ``x`` of shape (n, dim); picklable (a
-        ``functools.partial`` of :func:`fit_model`), so that a snapshot keeps it.
+        ``functools.partial`` of :func:`fit_model`): it is sent to the refit process, and a
+        snapshot keeps it.
     store : callable
-        ``store() -> ndarray`` of shape (n_now, dim): every percept stored so far (grows).
+        ``store() -> ndarray`` of shape (n_now, dim): every percept stored so far (grows; rows
+        already stored never change, so the first ``n`` are sent as they are).
     n : int
         The refit is of the first ``n`` percepts.
     swap_at : int
@@ -309,31 +383,33 @@ class BackgroundRefit:
     background : bool
         False: nothing runs until :meth:`result`, which then computes it in place
         (the same model).
+    step : int
+        Percepts the worker inserts into the returned model per :meth:`stored` call, at least
+        (more when the swap point is near): the catch-up spread over the runs before the swap.
     """
 
     def __init__(self, fit: Callable[[np.ndarray], Model], store: Callable[[], np.ndarray], n: int,
-                 swap_at: int, background: bool = True):
-        self.n, self.swap_at = int(n), int(swap_at)
+                 swap_at: int, background: bool = True, step: int = 8):
+        self.n, self.swap_at, self.step = int(n), int(swap_at), int(step)
         self._fit, self._store = fit, store
         self._model: Model | None = None
-        self._error: BaseException | None = None
-        self._stop = threading.Event()
-        self._more = threading.Event()
-        self._thread = None
+        self._future = None
         if background:
-            self._thread = threading.Thread(target=self._run, name="clustering-refit", daemon=True)
-            self._thread.start()
+            try:
+                self._future = refit_pool().submit(fit, store()[:self.n])
+            except (BrokenProcessPool, RuntimeError) as exc:  # no process to be had: in place
+                log.warning("refit of %d percepts in place, no refit process: %s", self.n, exc)
 
     def __getstate__(self) -> dict:
         # A snapshot keeps what the refit is of (``fit`` is a picklable partial); the restored
         # engine computes it again: the same model.
-        return {"n": self.n, "swap_at": self.swap_at, "_fit": self._fit}
+        return {"n": self.n, "swap_at": self.swap_at, "_fit": self._fit, "step": getattr(self, "step", 8)}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
+        self.step = state.get("step", 8)
         self._store = None
-        self._model, self._error, self._thread = None, None, None
-        self._stop, self._more = threading.Event(), threading.Event()
+        self._model, self._future = None, None
 
     @property
     def restored(self) -> bool:
@@ -342,44 +418,44 @@ class BackgroundRefit:
 
     def attach(self, store, background: bool = True) -> None:
         """Give a restored refit its store again, and start it."""
-        self.__init__(self._fit, store, self.n, self.swap_at, background)
+        self.__init__(self._fit, store, self.n, self.swap_at, background, self.step)
+
+    def _returned(self, block: bool) -> Model | None:
+        """The refit process's model once it is back (None while it is computing and not ``block``)."""
+        if self._model is None and self._future is not None and (block or self._future.done()):
+            try:
+                self._model = self._future.result()
+            except BrokenProcessPool as exc:  # the process died (killed, out of memory): in place
+                log.warning("refit process lost (%s): refitting %d percepts in place", exc, self.n)
+                shutdown_pool()
+            self._future = None
+        return self._model
 
     def stored(self) -> None:
-        """Tell the thread that more percepts are stored (it catches up with them)."""
-        self._more.set()
-
-    def _run(self) -> None:
-        try:
-            model = self._fit(self._store()[:self.n])
-            self._model = model
-            while not self._stop.is_set():
-                x = self._store()
-                if model.clustered < len(x):
-                    model.insert(x[model.clustered:len(x)])
-                    continue
-                self._more.wait(0.5)
-                self._more.clear()
-        except BaseException as exc:  # handed to the worker in result()
-            self._error = exc
+        """After each run: once the refit is back, insert the next stored percepts into it (at
+        least ``step``, all that are left by ``swap_at``), so that the swap has little to do."""
+        model = self._returned(block=False)
+        if model is None:
+            return
+        x = self._store()
+        left = len(x) - model.clustered
+        if left <= 0:
+            return
+        runs = max(1, self.swap_at - len(x))  # about one percept stored per run
+        k = max(self.step, -(-2 * left // runs))
+        model.insert(x[model.clustered:model.clustered + k])
 
     def result(self, upto: int) -> Model:
         """The refit, holding the first ``upto`` stored percepts (blocks until it is ready)."""
-        if self._thread is not None:
-            self._stop.set()
-            self._more.set()
-            self._thread.join()
-            if self._error is not None:
-                raise self._error
-            model = self._model
-        else:
-            model = self._fit(self._store()[:self.n])
+        model = self._returned(block=True)
+        if model is None:
+            model = self._model = self._fit(self._store()[:self.n])
         x = self._store()
         model.insert(x[model.clustered:upto])
         return model
 
     def cancel(self) -> None:
-        """Stop the thread; the refit is dropped."""
-        self._stop.set()
-        self._more.set()
-        if self._thread is not None:
-            self._thread.join()
+        """Drop the refit (one the process is computing runs to its end, unread)."""
+        if self._future is not None:
+            self._future.cancel()
+            self._future = None
