@@ -279,8 +279,8 @@ class ClusteringEngine:
         for m in MODALITIES:
             changed = self.modalities[m].update()
             if len(changed):
-                owner = np.asarray(self._owner[m])
-                touched.update(np.unique(owner[changed]).tolist())
+                owner = self._owner[m]  # O(changed), not a conversion of every stored percept's
+                touched.update(owner[i] for i in changed.tolist())
         self.revision += 1
         current = self._index[situation]
         touched.discard(current)

@@ -46,6 +46,32 @@ SETTLE = 10
 """Runs after which a percept counts fully in the overlap with its ID."""
 
 
+def dense_unique(values: np.ndarray, bound: int) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(values, return_inverse=True)`` for non-negative integers below ``bound``, by a
+    table of ``bound`` entries (O(n + bound)) rather than a sort (O(n log n)): cluster labels
+    (indices into the model) and IDs (below the ID counter) are such, and after a refit's swap
+    every stored percept's label is new.
+
+    Parameters
+    ----------
+    values : ndarray of shape (n,), int, each in ``[0, bound)``
+    bound : int
+
+    Returns
+    -------
+    uniques : ndarray of shape (u,), sorted
+    inverse : ndarray of shape (n,): ``uniques[inverse] == values``
+    """
+    values = np.asarray(values, dtype=np.int64)
+    if bound > 4 * len(values) + 4096:  # a sparse range: the sort is cheaper than the table
+        return np.unique(values, return_inverse=True)
+    present = np.zeros(int(bound), dtype=bool)
+    present[values] = True
+    uniques = np.flatnonzero(present)
+    rank = np.cumsum(present) - 1
+    return uniques, rank[values]
+
+
 def match_ids(previous: np.ndarray, labels: np.ndarray, next_id: int,
               tenure: np.ndarray | None = None, settle: int = SETTLE) -> tuple[np.ndarray, int]:
     """Give the clusters of a new run the IDs of the previous run.
@@ -79,7 +105,7 @@ def match_ids(previous: np.ndarray, labels: np.ndarray, next_id: int,
     clustered = labels != NOISE
     if not clustered.any():
         return ids, next_id
-    clusters, inverse = np.unique(labels[clustered], return_inverse=True)
+    clusters, inverse = dense_unique(labels[clustered], int(labels.max()) + 1)
     cluster_of = np.full(len(labels), -1, dtype=np.int64)
     cluster_of[clustered] = inverse
     # Contingency between new clusters and earlier IDs, on the old percepts, as sparse pairs:
@@ -89,13 +115,13 @@ def match_ids(previous: np.ndarray, labels: np.ndarray, next_id: int,
     both = (cluster_of[:n_old] >= 0) & (previous != NOISE)
     assigned = np.full(len(clusters), -1, dtype=np.int64)
     if both.any():
-        old_ids, old_inv = np.unique(previous[both], return_inverse=True)
+        old_ids, old_inv = dense_unique(previous[both], int(previous.max()) + 1)
         key = cluster_of[:n_old][both] * len(old_ids) + old_inv
         if tenure is None:
             weight = np.ones(int(both.sum()))
         else:
             weight = np.clip(np.asarray(tenure, dtype=np.float64)[both], 1.0, settle) / settle
-        pair, pair_of = np.unique(key, return_inverse=True)
+        pair, pair_of = dense_unique(key, len(clusters) * len(old_ids))
         count = np.bincount(pair_of.ravel(), weights=weight, minlength=len(pair))
         rows, cols = pair // len(old_ids), pair % len(old_ids)
         row_deg = np.bincount(rows, minlength=len(clusters))

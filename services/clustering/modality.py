@@ -242,9 +242,12 @@ class ModalityClusterer:
             ids = self._extend_ids(labels)
         else:
             ids, self.next_id = match_ids(previous, labels, self.next_id, tenure)
-            clustered = np.flatnonzero(labels != NOISE)
-            first = np.unique(labels[clustered], return_index=True)[1]
-            self._id_of = dict(zip(labels[clustered[first]].tolist(), ids[clustered[first]].tolist()))
+            # Every percept of a label has the label's ID: a table of label -> ID, O(n).
+            clustered = labels != NOISE
+            table = np.full(int(labels.max(initial=NOISE)) + 1, NOISE, dtype=np.int64)
+            table[labels[clustered]] = ids[clustered]
+            known = np.flatnonzero(table != NOISE)
+            self._id_of = dict(zip(known.tolist(), table[known].tolist()))
         self._labels = labels
         held = np.zeros(len(ids), dtype=np.int64)  # runs held so far, for the percepts that keep their ID
         held[:len(previous)] = np.where(ids[:len(previous)] == previous, tenure, 0)

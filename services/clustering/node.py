@@ -146,10 +146,15 @@ class ClusteringNode:
                 # Listen for LISTEN_GRACE before giving up on it (once per wait that ran out).
                 overdue = now if overdue is None else overdue
                 timeout = max(0.0, overdue + LISTEN_GRACE - now)
+            if self.state is not None and self.state.holding:
+                # IDs held back by the state's rate limit are handed over once nothing comes in.
+                timeout = self.state.ids_interval if timeout is None else min(timeout, self.state.ids_interval)
             try:
                 item = self._queue.get(timeout=timeout)
             except queue.Empty:
                 item = None
+                if self.state is not None:
+                    self.state.idle()
             if item is _STOP:
                 return
             try:

@@ -384,12 +384,13 @@ class BackgroundRefit:
         False: nothing runs until :meth:`result`, which then computes it in place
         (the same model).
     step : int
-        Percepts the worker inserts into the returned model per :meth:`stored` call, at least
-        (more when the swap point is near): the catch-up spread over the runs before the swap.
+        Percepts the worker inserts into the returned model per :meth:`stored` call, at least;
+        more when the swap point is near, so that the catch-up is spread over the first half of
+        the runs left before the swap (each insertion costs what a new percept's costs).
     """
 
     def __init__(self, fit: Callable[[np.ndarray], Model], store: Callable[[], np.ndarray], n: int,
-                 swap_at: int, background: bool = True, step: int = 8):
+                 swap_at: int, background: bool = True, step: int = 1):
         self.n, self.swap_at, self.step = int(n), int(swap_at), int(step)
         self._fit, self._store = fit, store
         self._model: Model | None = None
@@ -403,11 +404,11 @@ class BackgroundRefit:
     def __getstate__(self) -> dict:
         # A snapshot keeps what the refit is of (``fit`` is a picklable partial); the restored
         # engine computes it again: the same model.
-        return {"n": self.n, "swap_at": self.swap_at, "_fit": self._fit, "step": getattr(self, "step", 8)}
+        return {"n": self.n, "swap_at": self.swap_at, "_fit": self._fit, "step": self.step}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self.step = state.get("step", 8)
+        self.step = state.get("step", 1)
         self._store = None
         self._model, self._future = None, None
 

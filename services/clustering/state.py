@@ -13,8 +13,11 @@ Four files in the state directory:
   the restart publish a result again (a repeat, harmless by the contract).
 * ``ids.npz`` — the public ID of every stored percept per modality, the ID
   counters, the revision and the situations covered; handed to the writer
-  thread after every run (a copy of the arrays), which writes the newest
-  version it has (temporary file, fsync, rename), so it may lag a few runs.
+  thread (a copy of the arrays) with every snapshot and otherwise at most every
+  ``ids_interval`` seconds (the newest run's; :meth:`ClusteringState.flush`
+  and a clean stop hand over the last), written whole (temporary file, fsync,
+  rename), so it may lag that long. Written after every run it cost as much
+  as a run (1.8 ms of formatting and an fsync at 20,000 percepts).
 * ``engine.pickle`` — a snapshot of everything else a run depends on
   (:meth:`ClusteringEngine.snapshot`: per modality the fitted embedding,
   eps/min_samples, refit schedule and eps hysteresis, the incremental DBSCAN,
@@ -52,6 +55,7 @@ import io
 import logging
 import os
 import pickle
+import time
 from pathlib import Path
 
 import msgpack
@@ -97,6 +101,8 @@ class ClusteringState:
     checkpoint_every : int
         Longest run of situations without an engine snapshot (bounds the replay
         on restart; each run with a refit writes one anyway).
+    ids_interval : float
+        Seconds between two hand-overs of ``ids.npz`` between snapshots (0: after every run).
 
     Attributes
     ----------
@@ -105,8 +111,11 @@ class ClusteringState:
         not been saved (so not published) before the stop; publish them.
     """
 
-    def __init__(self, directory, checkpoint_every: int = 100):
+    def __init__(self, directory, checkpoint_every: int = 100, ids_interval: float = 0.5):
         self.dir = Path(directory)
+        self.ids_interval = float(ids_interval)
+        self._ids_at = -np.inf  # when the IDs were last handed to the writer (time.monotonic)
+        self._ids_held = None  # the engine whose newest IDs were held back
         self.dir.mkdir(parents=True, exist_ok=True)
         self.checkpoint_every = int(checkpoint_every)
         self._log = None
@@ -142,8 +151,24 @@ class ClusteringState:
         if (_fits(engine) != self._snap_fits
                 or len(engine) - self._snap_at >= self.checkpoint_every):
             self.write_snapshot(engine, wait=False)  # hands the IDs over too
+        elif time.monotonic() - self._ids_at >= self.ids_interval:
+            self._put_ids(engine)
         else:
-            self._writer.put(IDS_NAME, _ids_maker(engine))
+            self._ids_held = engine
+
+    @property
+    def holding(self) -> bool:
+        """Whether the newest IDs were held back (:meth:`idle` hands them over)."""
+        return self._ids_held is not None
+
+    def idle(self) -> None:
+        """Hand the newest IDs to the writer thread if they were held back (the worker is idle)."""
+        if self._ids_held is not None:
+            self._put_ids(self._ids_held)
+
+    def _put_ids(self, engine: ClusteringEngine) -> None:
+        self._writer.put(IDS_NAME, _ids_maker(engine))
+        self._ids_at, self._ids_held = time.monotonic(), None
 
     def mark_published(self, engine: ClusteringEngine) -> None:
         """Record that the results of the engine's situations so far went out (``published``)."""
@@ -158,21 +183,22 @@ class ClusteringState:
         if not len(engine):
             return
         snap = pickle.dumps(dict(engine.snapshot(), format=SNAPSHOT_FORMAT), protocol=pickle.HIGHEST_PROTOCOL)
-        self._writer.put(IDS_NAME, _ids_maker(engine))
+        self._put_ids(engine)
         self._writer.put(SNAPSHOT_NAME, snap)
         self._snap_at, self._snap_fits = len(engine), _fits(engine)
         if wait:
             self._writer.flush()
 
     def flush(self) -> None:
-        """Return once every snapshot taken so far is on disk."""
+        """Return once every snapshot taken so far, and the newest IDs, are on disk."""
+        self.idle()
         self._writer.flush()
 
     def close(self, engine: ClusteringEngine | None = None) -> None:
         """Close the files; given the (idle) engine, snapshot it first so a restart replays nothing."""
         if engine is not None and len(engine) != self._snap_at:
             self.write_snapshot(engine, wait=False)
-        self._writer.flush()
+        self.flush()
         for f in (self._log, self._published):
             if f is not None:
                 f.close()
