@@ -384,9 +384,9 @@ class BackgroundRefit:
         False: nothing runs until :meth:`result`, which then computes it in place
         (the same model).
     step : int
-        Percepts the worker inserts into the returned model per :meth:`stored` call, at least;
-        more when the swap point is near, so that the catch-up is spread over the first half of
-        the runs left before the swap (each insertion costs what a new percept's costs).
+        Percepts the worker inserts into the returned model per :meth:`stored` call beyond its
+        even share of what is left before the swap (each insertion costs what a new percept's
+        costs; one percept is stored per run).
     """
 
     def __init__(self, fit: Callable[[np.ndarray], Model], store: Callable[[], np.ndarray], n: int,
@@ -433,8 +433,9 @@ class BackgroundRefit:
         return self._model
 
     def stored(self) -> None:
-        """After each run: once the refit is back, insert the next stored percepts into it (at
-        least ``step``, all that are left by ``swap_at``), so that the swap has little to do."""
+        """After each run: once the refit is back, insert the next stored percepts into it (what
+        is left spread over the runs before ``swap_at``, plus ``step``), so that the swap has
+        nothing left to insert."""
         model = self._returned(block=False)
         if model is None:
             return
@@ -443,7 +444,8 @@ class BackgroundRefit:
         if left <= 0:
             return
         runs = max(1, self.swap_at - len(x))  # about one percept stored per run
-        k = max(self.step, -(-2 * left // runs))
+        # Spread evenly over the runs left: done by the swap, with the least added to any one run.
+        k = -(-left // runs) + self.step
         model.insert(x[model.clustered:model.clustered + k])
 
     def result(self, upto: int) -> Model:
