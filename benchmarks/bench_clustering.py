@@ -41,6 +41,8 @@ from sklearn.metrics import adjusted_rand_score
 from common.runtime import HelpFormatter
 from experiments.synthetic import separated
 from services.clustering.engine import MODALITIES, ClusteringEngine, default_configs
+from services.clustering.refit import refit_pids
+from perception_service_timing import _cpu_seconds
 
 
 def make_data(n: int, rng: np.random.Generator):
@@ -80,7 +82,7 @@ def ari_over_time(n: int, every: int, sized: bool, seed: int, full_below: int | 
     """ARI per modality every ``every`` situations of separated percepts, fed one at a time
     (``full_below``: the modalities' setting, None for the core's default), and the time per
     situation: wall clock, and the CPU of the calling thread (the service's worker; refits beside it
-    run in their own threads), which holds on a loaded machine."""
+    run in a child process), which holds on a loaded machine."""
     data = separated(n, seed)
     engine = ClusteringEngine(default_configs() if full_below is None else default_configs(full_below=full_below))
     times: list[float] = []
@@ -107,9 +109,11 @@ def ari_over_time(n: int, every: int, sized: bool, seed: int, full_below: int | 
             print(f"{i + 1:>10} " + " ".join(cells) + f" {model:>6} {np.median(block):>7.1f} {block.max():>8.1f}"
                   f" {np.median(cblock):>8.2f} {np.percentile(cblock, 99):>8.1f} {cblock.max():>8.1f}", flush=True)
     c = np.array(cpu) * 1e3
+    refits = sum(_cpu_seconds(pid) or 0.0 for pid in refit_pids())
     print(f"worker CPU per situation: median {np.median(c):.2f} ms, p99 {np.percentile(c, 99):.1f} ms, "
-          f"max {c.max():.1f} ms, {int((c > 20).sum())} of {n} over 20 ms; the process's CPU (worker and "
-          f"refit threads) {(time.process_time() - process0) / n * 1e3:.2f} ms per situation", flush=True)
+          f"max {c.max():.1f} ms, {int((c > 20).sum())} of {n} over 20 ms; the process's CPU "
+          f"{(time.process_time() - process0) / n * 1e3:.2f} ms per situation, the refit process's "
+          f"{refits / n * 1e3:.2f} ms", flush=True)
 
 
 def full_curve(n: int, seed: int, block: int = 25) -> None:

@@ -37,6 +37,7 @@ from common.runtime import HelpFormatter  # noqa: E402
 from common.keys import Keys  # noqa: E402
 from common.messages import ActionFeatures, ObjectFeature, ObjectFeatures, PerceptClusters, decode, encode  # noqa: E402
 from common.zenoh_config import build_config  # noqa: E402
+from deploy.client import wait_for_receiver  # noqa: E402
 from experiments.synthetic import separated  # noqa: E402
 from revision_tree import export_tree  # noqa: E402
 
@@ -91,6 +92,12 @@ def run(tree: Path, n: int, rate: float, state: Path, drain: float, attach=None)
                                                     congestion_control=zenoh.CongestionControl.BLOCK)
             action_pub = session.declare_publisher(keys.action_features,
                                                    congestion_control=zenoh.CongestionControl.BLOCK)
+            # The service's token says its subscribers are declared, not that the router has told this
+            # client's publishers of them yet; a put before that may be dropped at the publisher,
+            # unseen. So the run starts once both publishers match a subscriber.
+            for pub in (objects_pub, action_pub):
+                if not wait_for_receiver(pub, 60.0):
+                    raise RuntimeError(f"no subscriber matched {pub.key_expr} within 60 s (see {log.name})")
             time.sleep(1.0)
             t0 = time.perf_counter()
             for i in range(n):

@@ -132,8 +132,8 @@ class ClusteringCpu:
         if not n or not self.threads_start:
             return {}
         out = {k: (v - self.threads_start.get(k, 0.0)) / n for k, v in self.threads_end.items()}
-        # a thread that ended (each background refit runs in one of its own) leaves /proc/<pid>/task,
-        # its time stays in the process's
+        # a thread that ended leaves /proc/<pid>/task, its time stays in the process's (the
+        # clustering service's refit process is a child: its time is in neither)
         out["(ended)"] = (self.readings[-1] - self.start) / n - sum(out.values())
         return out
 

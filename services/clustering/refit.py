@@ -348,6 +348,12 @@ def start_pool(timeout: float | None = 60.0) -> None:
     refit_pool().submit(_ready).result(timeout)
 
 
+def refit_pids() -> list[int]:
+    """Process IDs of the refit process (none before the first refit or :func:`start_pool`)."""
+    with _POOL_LOCK:
+        return [] if _POOL is None else [p.pid for p in getattr(_POOL, "_processes", {}).values()]
+
+
 def shutdown_pool() -> None:
     """Stop the refit process without waiting for a refit it is computing (its result is dropped;
     a restored engine computes it again)."""
