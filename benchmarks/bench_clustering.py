@@ -41,7 +41,7 @@ from sklearn.metrics import adjusted_rand_score
 from common.runtime import HelpFormatter
 from experiments.synthetic import separated
 from services.clustering.engine import MODALITIES, ClusteringEngine, default_configs
-from services.clustering.refit import refit_pids
+from services.clustering.refit import refit_pids, start_pool
 from perception_service_timing import _cpu_seconds
 
 
@@ -85,6 +85,7 @@ def ari_over_time(n: int, every: int, sized: bool, seed: int, full_below: int | 
     run in a child process), which holds on a loaded machine."""
     data = separated(n, seed)
     engine = ClusteringEngine(default_configs() if full_below is None else default_configs(full_below=full_below))
+    start_pool()  # as the service does: the first refit does not wait for the refit process to start
     times: list[float] = []
     cpu: list[float] = []
     print(f"{'situations':>10} " + " ".join(f"{m + ' ARI':>10} {'k':>3}" for m in MODALITIES)
