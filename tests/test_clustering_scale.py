@@ -8,12 +8,15 @@ The full-size check (ARI every 500 situations up to 20,000, and at 100k) is
 
 from __future__ import annotations
 
+import time
+from functools import partial
+
 import numpy as np
 import pytest
 from sklearn.metrics import adjusted_rand_score
 
 from services.clustering.engine import MODALITIES, ClusteringEngine, default_configs
-from services.clustering.refit import model_sample
+from services.clustering.refit import BackgroundRefit, fit_model, model_sample
 from experiments.synthetic import separated
 
 def separated_situations(n, seed=0, classes=5):
@@ -80,3 +83,25 @@ def test_model_sample_gives_every_cluster_and_the_noise_a_quota():
     assert counts.tolist() == [10, 100, 90]
     assert np.array_equal(chosen, model_sample(ids, 1000, 200))  # seeded
     assert np.array_equal(model_sample(ids, 150, 200), np.arange(150))
+
+
+def test_a_refit_back_behind_the_store_is_caught_up_in_the_refit_process_and_equals_the_in_place_one():
+    x = separated(1000, seed=3).actions.astype(np.float32)
+    config = default_configs(full_below=60, model_size=200)["action"]
+    store = [x[:400]]
+    behind = BackgroundRefit(partial(fit_model, config), lambda: store[0], 400, 1000)
+    store[0] = x[:900]  # 500 stored while the refit of 400 is computed
+    deadline = time.monotonic() + 120
+    while behind._model is None:
+        assert time.monotonic() < deadline, "the refit process did not answer"
+        behind.stored()
+        time.sleep(0.05)
+    assert behind._model.clustered == 900  # the 500 inserted in the refit process, not by the caller
+    store[0] = x
+    model = behind.result(1000)
+    in_place = BackgroundRefit(partial(fit_model, config), lambda: x, 400, 1000, background=False).result(1000)
+    assert model.clustered == in_place.clustered == 1000
+    assert np.array_equal(model.labels(), in_place.labels())
+    assert model.info == in_place.info
+    for name in ("_x", "_count", "_parent", "_near", "_near_d2"):
+        assert np.array_equal(getattr(model.dbscan, name)[:model.dbscan.n], getattr(in_place.dbscan, name)[:in_place.dbscan.n]), name

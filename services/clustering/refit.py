@@ -370,6 +370,13 @@ def shutdown_pool() -> None:
         proc.join(5)
 
 
+def _insert(model: Model, x: np.ndarray) -> Model:
+    """``model`` with the percepts ``x`` (k, dim) inserted: a returned refit's catch-up, in the
+    refit process."""
+    model.insert(x)
+    return model
+
+
 class BackgroundRefit:
     """A refit computed in the refit process, caught up with the store, handed over at ``swap_at``.
 
@@ -393,11 +400,14 @@ class BackgroundRefit:
         Percepts the worker inserts into the returned model per :meth:`stored` call beyond its
         even share of what is left before the swap (each insertion costs what a new percept's
         costs; one percept is stored per run).
+    hand_back : int
+        A model that comes back more than this many percepts behind the store is sent back to
+        the refit process with them, to be inserted there (again until it is within this many).
     """
 
     def __init__(self, fit: Callable[[np.ndarray], Model], store: Callable[[], np.ndarray], n: int,
-                 swap_at: int, background: bool = True, step: int = 1):
-        self.n, self.swap_at, self.step = int(n), int(swap_at), int(step)
+                 swap_at: int, background: bool = True, step: int = 1, hand_back: int = 32):
+        self.n, self.swap_at, self.step, self.hand_back = int(n), int(swap_at), int(step), int(hand_back)
         self._fit, self._store = fit, store
         self._model: Model | None = None
         self._future = None
@@ -410,11 +420,12 @@ class BackgroundRefit:
     def __getstate__(self) -> dict:
         # A snapshot keeps what the refit is of (``fit`` is a picklable partial); the restored
         # engine computes it again: the same model.
-        return {"n": self.n, "swap_at": self.swap_at, "_fit": self._fit, "step": self.step}
+        return {"n": self.n, "swap_at": self.swap_at, "_fit": self._fit, "step": self.step,
+                "hand_back": self.hand_back}
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
-        self.step = state.get("step", 1)
+        self.step, self.hand_back = state.get("step", 1), state.get("hand_back", 32)
         self._store = None
         self._model, self._future = None, None
 
@@ -425,17 +436,30 @@ class BackgroundRefit:
 
     def attach(self, store, background: bool = True) -> None:
         """Give a restored refit its store again, and start it."""
-        self.__init__(self._fit, store, self.n, self.swap_at, background, self.step)
+        self.__init__(self._fit, store, self.n, self.swap_at, background, self.step, self.hand_back)
 
     def _returned(self, block: bool) -> Model | None:
-        """The refit process's model once it is back (None while it is computing and not ``block``)."""
-        if self._model is None and self._future is not None and (block or self._future.done()):
+        """The refit process's model once it is back and caught up to within ``hand_back``
+        percepts of the store (None while it is computing and not ``block``)."""
+        while self._model is None and self._future is not None and (block or self._future.done()):
             try:
-                self._model = self._future.result()
+                model = self._future.result()
             except BrokenProcessPool as exc:  # the process died (killed, out of memory): in place
                 log.warning("refit process lost (%s): refitting %d percepts in place", exc, self.n)
                 shutdown_pool()
+                self._future = None
+                break
             self._future = None
+            x = self._store()
+            if not block and len(x) - model.clustered > self.hand_back:
+                # What was stored while it was fitted goes back to the process, inserted there: the
+                # worker would otherwise pay for each of them on top of its own percepts' insertion.
+                try:
+                    self._future = refit_pool().submit(_insert, model, x[model.clustered:len(x)])
+                    continue
+                except (BrokenProcessPool, RuntimeError):  # no process now: the worker catches it up
+                    pass
+            self._model = model
         return self._model
 
     def stored(self) -> None:
