@@ -48,6 +48,7 @@ import logging
 import multiprocessing
 import os
 import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -306,10 +307,21 @@ def fit_model(config, x: np.ndarray, previous_clusters: int | None = None,
 _POOL: ProcessPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
 CHILD_NICENESS = 5
+# Seconds between the refit process's checks that the process it computes for is still there.
+PARENT_POLL = 1.0
 _CHILD_BLAS = []
 
 
-def _child_init() -> None:
+def _exit_with(parent: int) -> None:
+    # A killed parent (kill -9) never tells its pool: the child holds both ends of the pool's call
+    # queue, so it would wait for work forever. Leave once it is no longer the parent's child.
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL)
+    os._exit(0)
+
+
+def _child_init(parent: int) -> None:
+    threading.Thread(target=_exit_with, args=(parent,), name="refit-parent-watch", daemon=True).start()
     try:
         os.nice(CHILD_NICENESS)
     except OSError:  # not permitted here: the refit still runs, at the parent's priority
@@ -328,7 +340,7 @@ def refit_pool() -> ProcessPoolExecutor:
     with _POOL_LOCK:
         if _POOL is None:
             _POOL = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_child_init)
+                                        initializer=_child_init, initargs=(os.getpid(),))
         return _POOL
 
 
