@@ -8,8 +8,12 @@ The full-size check (ARI every 500 situations up to 20,000, and at 100k) is
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -105,3 +109,25 @@ def test_a_refit_back_behind_the_store_is_caught_up_in_the_refit_process_and_equ
     assert model.info == in_place.info
     for name in ("_x", "_count", "_parent", "_near", "_near_d2"):
         assert np.array_equal(getattr(model.dbscan, name)[:model.dbscan.n], getattr(in_place.dbscan, name)[:in_place.dbscan.n]), name
+
+
+def test_the_refit_process_leaves_when_its_parent_is_killed(tmp_path):
+    """A service killed with SIGKILL cannot stop its pool: the refit process must notice and go."""
+    script = ("import os, signal, sys\n"
+              "from services.clustering.refit import refit_pids, start_pool\n"
+              "if __name__ == '__main__':\n"
+              "    start_pool()\n"
+              "    print(refit_pids()[0], flush=True)\n"
+              "    os.kill(os.getpid(), signal.SIGKILL)\n")
+    path = tmp_path / "parent.py"
+    path.write_text(script)
+    out = subprocess.run([sys.executable, str(path)], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    child = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 10
+    while Path(f"/proc/{child}").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    alive = Path(f"/proc/{child}").exists()
+    if alive:
+        os.kill(child, 9)
+    assert not alive, "the refit process outlived its killed parent"
