@@ -20,6 +20,7 @@ percept IDs mean the same, and each result goes to the namespaces it concerns.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import queue
 import threading
@@ -52,6 +53,10 @@ MAX_BATCH = 256
 # ModalityConfig.full_below = 300, stays the experiment's path: a full refit costs more the larger
 # the store (docs/clustering.md, "Through the service"), beyond a situation's 10 ms at 100 per second.
 SERVICE_FULL_BELOW = 160
+# Runs between two moves of what the worker keeps (situation records, ...) out of the garbage
+# collector's reach (gc.freeze): a full collection traverses every tracked object, and with a store
+# of 10,000 situations one took 120 ms of the worker's time in a single situation.
+FREEZE_EVERY = 100
 
 
 class ClusteringNode:
@@ -83,6 +88,7 @@ class ClusteringNode:
                  max_batch: int = 16):
         self.log = log
         self.max_batch = max(1, int(max_batch))
+        self._runs = 0
         self.namespaces = namespaces
         self.repeat_percepts = repeat_percepts
         self.engine = ClusteringEngine(configs or service_configs())
@@ -260,6 +266,12 @@ class ClusteringNode:
                 # After the puts: a kill in between makes the restart publish them again (a harmless
                 # repeat), never not at all.
                 self.state.save(self.engine)
+            self._runs += 1
+            if self._runs % FREEZE_EVERY == 0:
+                # What is still alive after a young collection lives on (the stores, the records):
+                # leave it out of later full collections. Cyclic garbage is collected first.
+                gc.collect(1)
+                gc.freeze()
 
     def _publish(self, result) -> None:
         objects = dict(result.relabeled_objects)
