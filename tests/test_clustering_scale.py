@@ -8,12 +8,19 @@ The full-size check (ARI every 500 situations up to 20,000, and at 100k) is
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import time
+from functools import partial
+from pathlib import Path
+
 import numpy as np
 import pytest
 from sklearn.metrics import adjusted_rand_score
 
 from services.clustering.engine import MODALITIES, ClusteringEngine, default_configs
-from services.clustering.refit import model_sample
+from services.clustering.refit import BackgroundRefit, fit_model, model_sample
 from experiments.synthetic import separated
 
 def separated_situations(n, seed=0, classes=5):
@@ -80,3 +87,47 @@ def test_model_sample_gives_every_cluster_and_the_noise_a_quota():
     assert counts.tolist() == [10, 100, 90]
     assert np.array_equal(chosen, model_sample(ids, 1000, 200))  # seeded
     assert np.array_equal(model_sample(ids, 150, 200), np.arange(150))
+
+
+def test_a_refit_back_behind_the_store_is_caught_up_in_the_refit_process_and_equals_the_in_place_one():
+    x = separated(1000, seed=3).actions.astype(np.float32)
+    config = default_configs(full_below=60, model_size=200)["action"]
+    store = [x[:400]]
+    behind = BackgroundRefit(partial(fit_model, config), lambda: store[0], 400, 1000)
+    store[0] = x[:900]  # 500 stored while the refit of 400 is computed
+    deadline = time.monotonic() + 120
+    while behind._model is None:
+        assert time.monotonic() < deadline, "the refit process did not answer"
+        behind.stored()
+        time.sleep(0.05)
+    assert behind._model.clustered == 900  # the 500 inserted in the refit process, not by the caller
+    store[0] = x
+    model = behind.result(1000)
+    in_place = BackgroundRefit(partial(fit_model, config), lambda: x, 400, 1000, background=False).result(1000)
+    assert model.clustered == in_place.clustered == 1000
+    assert np.array_equal(model.labels(), in_place.labels())
+    assert model.info == in_place.info
+    for name in ("_x", "_count", "_parent", "_near", "_near_d2"):
+        assert np.array_equal(getattr(model.dbscan, name)[:model.dbscan.n], getattr(in_place.dbscan, name)[:in_place.dbscan.n]), name
+
+
+def test_the_refit_process_leaves_when_its_parent_is_killed(tmp_path):
+    """A service killed with SIGKILL cannot stop its pool: the refit process must notice and go."""
+    script = ("import os, signal, sys\n"
+              "from services.clustering.refit import refit_pids, start_pool\n"
+              "if __name__ == '__main__':\n"
+              "    start_pool()\n"
+              "    print(refit_pids()[0], flush=True)\n"
+              "    os.kill(os.getpid(), signal.SIGKILL)\n")
+    path = tmp_path / "parent.py"
+    path.write_text(script)
+    out = subprocess.run([sys.executable, str(path)], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    child = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 10
+    while Path(f"/proc/{child}").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    alive = Path(f"/proc/{child}").exists()
+    if alive:
+        os.kill(child, 9)
+    assert not alive, "the refit process outlived its killed parent"

@@ -20,6 +20,7 @@ percept IDs mean the same, and each result goes to the namespaces it concerns.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import queue
 import threading
@@ -36,6 +37,7 @@ from common.wire import ContractError
 from .engine import ClusteringEngine, RepeatedSituation, default_configs
 from .join import JoinBuffer
 from .modality import ModalityConfig
+from .refit import shutdown_pool, start_pool
 from .state import ClusteringState
 
 _STOP = object()
@@ -51,6 +53,10 @@ MAX_BATCH = 256
 # ModalityConfig.full_below = 300, stays the experiment's path: a full refit costs more the larger
 # the store (docs/clustering.md, "Through the service"), beyond a situation's 10 ms at 100 per second.
 SERVICE_FULL_BELOW = 160
+# Runs between two moves of what the worker keeps (situation records, ...) out of the garbage
+# collector's reach (gc.freeze): a full collection traverses every tracked object, and with a store
+# of 10,000 situations one took 120 ms of the worker's time in a single situation.
+FREEZE_EVERY = 100
 
 
 class ClusteringNode:
@@ -82,6 +88,7 @@ class ClusteringNode:
                  max_batch: int = 16):
         self.log = log
         self.max_batch = max(1, int(max_batch))
+        self._runs = 0
         self.namespaces = namespaces
         self.repeat_percepts = repeat_percepts
         self.engine = ClusteringEngine(configs or service_configs())
@@ -94,6 +101,10 @@ class ClusteringNode:
             if n:
                 log.info("restored %d situations (revision %d) from %s", n, self.engine.revision, state_dir)
         self.join = JoinBuffer(wait, max_bytes=max_pending_bytes)
+        try:
+            start_pool()  # before the service says it is ready, so the first refit does not wait for it
+        except Exception as exc:  # refits then wait for the process, or run in place without one
+            log.warning("the refit process is not ready: %s", exc)
         self._queue: queue.Queue = queue.Queue()
         if namespaces is None:
             self._pub = declare_publisher(session, keys.clusters)
@@ -141,10 +152,15 @@ class ClusteringNode:
                 # Listen for LISTEN_GRACE before giving up on it (once per wait that ran out).
                 overdue = now if overdue is None else overdue
                 timeout = max(0.0, overdue + LISTEN_GRACE - now)
+            if self.state is not None and self.state.holding:
+                # IDs held back by the state's rate limit are handed over once nothing comes in.
+                timeout = self.state.ids_interval if timeout is None else min(timeout, self.state.ids_interval)
             try:
                 item = self._queue.get(timeout=timeout)
             except queue.Empty:
                 item = None
+                if self.state is not None:
+                    self.state.idle()
             if item is _STOP:
                 return
             try:
@@ -250,6 +266,12 @@ class ClusteringNode:
                 # After the puts: a kill in between makes the restart publish them again (a harmless
                 # repeat), never not at all.
                 self.state.save(self.engine)
+            self._runs += 1
+            if self._runs % FREEZE_EVERY == 0:
+                # What is still alive after a young collection lives on (the stores, the records):
+                # leave it out of later full collections. Cyclic garbage is collected first.
+                gc.collect(1)
+                gc.freeze()
 
     def _publish(self, result) -> None:
         objects = dict(result.relabeled_objects)
@@ -298,6 +320,7 @@ class ClusteringNode:
             s.undeclare()
         self._queue.put(_STOP)
         self._worker.join(timeout=10)
+        shutdown_pool()  # a refit still computing is dropped: the snapshot's pending refit redoes it
         for pub in [self._pub] if self.namespaces is None else self._pubs.values():
             pub.undeclare()
         if self.state is not None:
