@@ -17,7 +17,9 @@ client session, round trip timed (``session.get`` until the reply):
   round trip on loopback sets on this machine at this moment; ``echo lexicon-sized``: the same
   answering as many bytes as the whole lexicon, the floor for moving that answer.
 
-Each is read two ways, alternating: as a plain ``session.get`` (its default consolidation holds a
+The two echoes take turns, as the two services do, so that no process is queried in a tight
+loop (whose threads never park) while the others wait between their turns. Each is read two
+ways: as a plain ``session.get`` (its default consolidation holds a
 reply back until the query's final message, since it would keep only the latest per key), and
 as a client wanting the answer soonest reads it, ``consolidation=NONE`` and the first reply
 (one service answers each key, so there is nothing to consolidate).
@@ -175,13 +177,17 @@ def main(argv=None) -> int:
                     "interpret distinct": lambda i: "grounding/interpret?text=the " + " ".join(
                         words[int(j)] for j in rng.integers(0, len(words), 4)),
                 }
+                # The echoes take turns as the services do below (two queries to one process, then
+                # the other's), so that their threads are as awake as the services' are.
+                echo = {(ns, first): [] for ns in echoes for first in (False, True)}
+                for i in range(args.queries):
+                    for ns in (list(echoes) if i % 2 else list(echoes)[::-1]):
+                        for first in (False, True):
+                            echo[ns, first].append(timed_get(session, f"{ns}/grounding/mappings", first=first))
                 for ns, size in echoes.items():
-                    echo = {False: [], True: []}
-                    for i in range(2 * args.queries):
-                        echo[bool(i % 2)].append(timed_get(session, f"{ns}/grounding/mappings", first=bool(i % 2)))
                     print(f"echo of {size:,} B (Zenoh's round trip floor): " + "; ".join(
-                        f"{('get', 'first reply')[first]} median {1e3 * statistics.median(t):.2f} ms, "
-                        f"p90 {1e3 * float(np.percentile(t, 90)):.2f}" for first, t in echo.items()))
+                        f"{('get', 'first reply')[first]} median {1e3 * statistics.median(echo[ns, first]):.2f} ms, "
+                        f"p90 {1e3 * float(np.percentile(echo[ns, first], 90)):.2f}" for first in (False, True)))
                 print(f"{'query':<20} {'current ms':>11} {'p90':>7} {'baseline ms':>12} {'p90':>7} {'ratio':>7}"
                       f" {'first reply ms':>15} {'p90':>7}")
                 for kind, selector in kinds.items():
