@@ -10,34 +10,67 @@ from scipy.spatial import cKDTree
 from common.messages import _bounded
 from common.wire import ContractError
 from services.perception.color import rgb_to_hsv
-from services.perception.table_size import _cross, _sorted_group_quantiles, _subset_components
+from services.perception import footprint_kernels as kernels
+from services.perception.table_size import _cross
 
 
-def test_group_quantiles_are_numpys_bit_for_bit():
+def test_kernel_quantiles_are_numpys_bit_for_bit():
     rng = np.random.default_rng(0)
-    sizes = rng.integers(2, 60, size=300)
-    values = [np.sort(rng.normal(size=n) * rng.uniform(1e-3, 10)) for n in sizes]
-    q = np.array([0.02, 0.05, 0.5, 0.95, 0.98])
-    starts = np.r_[0, np.cumsum(sizes)[:-1]]
-    got = _sorted_group_quantiles(np.concatenate(values), starts, sizes, q)
-    want = np.array([np.quantile(v, q) for v in values])
-    assert np.array_equal(got, want)
+    for n in rng.integers(2, 60, size=300):
+        v = np.sort(rng.normal(size=n) * rng.uniform(1e-3, 10))
+        for q in (0.02, 0.05, 0.5, 0.95, 0.98):
+            assert kernels._quantile_sorted(v, q) == np.quantile(v, q)
 
 
-def test_subset_components_are_those_of_the_subset_alone():
+def test_kernel_voxel_centroids_are_numpys_bit_for_bit():
+    rng = np.random.default_rng(4)
+    for spread in (0.05, 0.3, 3.0):  # the last one's box has too many cells: the sorted path
+        p = rng.uniform(0, spread, size=(3000, 3)) + rng.normal(size=3)
+        centroid, voxel_of, count = kernels.voxel_centroids(p, 0.008)
+        cell = np.floor((p - p.min(axis=0)) / 0.008).astype(np.int64)
+        _, want_of, want_count = np.unique(cell, axis=0, return_inverse=True, return_counts=True)
+        want = np.stack([np.bincount(want_of.ravel(), weights=p[:, k]) for k in range(3)]) / want_count
+        assert np.array_equal(voxel_of, want_of.ravel())
+        assert np.array_equal(count, want_count.astype(float))
+        assert np.array_equal(centroid, want)
+
+
+@pytest.mark.parametrize("radius", [0.012, 0.025])
+def test_kernel_neighbour_balls_are_the_kd_trees_pairs(radius):
+    rng = np.random.default_rng(1)
+    xyz = rng.uniform(0, 0.1, size=(600, 3))
+    start, member = kernels.neighbour_balls(np.ascontiguousarray(xyz.T), radius)
+    got = {(i, int(j)) for i in range(600) for j in member[start[i]:start[i + 1]]}
+    want = {tuple(p) for p in cKDTree(xyz).query_pairs(radius, output_type="ndarray").tolist()}
+    want |= {(j, i) for i, j in want}
+    assert len(want) > 1000 and got == want
+
+
+def test_kernel_components_are_scipys():
     rng = np.random.default_rng(1)
     xyz = rng.uniform(0, 0.1, size=(600, 3))
     link = 0.012
-    pairs = cKDTree(xyz).query_pairs(0.025, output_type="ndarray")
-    d = xyz[pairs[:, 0]] - xyz[pairs[:, 1]]
-    linked = pairs[(d * d).sum(axis=1) <= link * link]
-    subset = np.flatnonzero(rng.random(600) < 0.6)
-    own = cKDTree(xyz[subset]).query_pairs(link, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(own)), (own[:, 0], own[:, 1])), shape=(len(subset),) * 2)
+    subset = rng.random(600) < 0.6
+    start, member = kernels.neighbour_balls(np.ascontiguousarray(xyz.T), 0.025)
+    got = kernels.linked_components(np.ascontiguousarray(xyz.T), start, member, link, subset)
+    index = np.flatnonzero(subset)
+    own = cKDTree(xyz[index]).query_pairs(link, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(own)), (own[:, 0], own[:, 1])), shape=(len(index),) * 2)
     want = connected_components(graph, directed=False)[1]
-    got = _subset_components(linked, subset, len(xyz))
     assert len(np.unique(want)) > 5  # a test with one component could not fail
-    assert np.array_equal(got, want)
+    assert np.array_equal(got[index], want) and np.all(got[~subset] == -1)
+
+
+def test_kernel_ball_eigenvalues_are_the_covariances():
+    rng = np.random.default_rng(5)
+    xyz = rng.uniform(0, 0.1, size=(400, 3)) * [1.0, 0.3, 0.05]
+    start, member = kernels.neighbour_balls(np.ascontiguousarray(xyz.T), 0.025)
+    l2, l1 = kernels.ball_eigenvalues(np.ascontiguousarray(xyz.T), start, member)
+    for i in range(0, 400, 7):
+        ball = xyz[np.r_[i, member[start[i]:start[i + 1]]]]
+        cov = ball.T @ ball / len(ball) - np.outer(ball.mean(axis=0), ball.mean(axis=0))
+        w = np.linalg.eigvalsh(cov)
+        np.testing.assert_allclose([l2[i], l1[i]], w[1:], rtol=1e-6, atol=1e-12)
 
 
 def test_cross_is_numpys():

@@ -31,6 +31,13 @@ MOSD_SCENES = (0, 20, 28, 36)
 #: Simulated scenario (seed 0) situations: a toy car, a cup with its handle, others.
 SIM_SITUATIONS = (0, 40, 94)
 TOLERANCE = 1e-6
+#: The simulated frames' points come from Open3D's ray casting (Embree), whose last bits depend on
+#: the CPU's vector instructions (on an AMD EPYC with AVX2 the same frame's table plane is 7e-10
+#: from the reference, written on another machine, while the real frames, read from files, give
+#: theirs): a point at a bin's edge can then fall into the next bin. Their histograms may differ
+#: by two points' weight in a bin (an object's VFH has 1 000-2 000 points; measured: 0.0007 and
+#: 0.00045, one point each); a change of the descriptor moves many bins by more.
+SIM_HISTOGRAM_TOLERANCE = 2e-3
 
 
 def perceive(points, colors, width, height, viewpoint) -> dict:
@@ -67,7 +74,7 @@ def sim_frame(index: int) -> dict:
     return perceive(c.points, c.colors, c.width, c.height, c.viewpoint)
 
 
-def assert_same(got: dict, want: dict, name: str) -> None:
+def assert_same(got: dict, want: dict, name: str, histogram_tolerance: float = TOLERANCE) -> None:
     assert (got["plane"] is None) == (want["plane"] is None), name
     if want["plane"] is not None:
         assert np.allclose(got["plane"], want["plane"], rtol=0, atol=TOLERANCE), name
@@ -77,7 +84,8 @@ def assert_same(got: dict, want: dict, name: str) -> None:
         assert g["indices"] == w["indices"], f"{name} object {k}: its points (segment labels)"
         for field in ("centroid", "extent", "shape", "color"):
             diff = np.max(np.abs(np.subtract(g[field], w[field])))
-            assert diff <= TOLERANCE, f"{name} object {k}: {field} differs by {diff:.3g}"
+            tolerance = histogram_tolerance if field in ("shape", "color") else TOLERANCE
+            assert diff <= tolerance, f"{name} object {k}: {field} differs by {diff:.3g}"
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +95,7 @@ def golden() -> dict:
 
 @pytest.mark.parametrize("index", SIM_SITUATIONS)
 def test_simulated_frames_give_the_reference_outputs(golden, index) -> None:
-    assert_same(sim_frame(index), golden[f"sim0-{index:03d}"], f"sim0-{index:03d}")
+    assert_same(sim_frame(index), golden[f"sim0-{index:03d}"], f"sim0-{index:03d}", SIM_HISTOGRAM_TOLERANCE)
 
 
 @pytest.mark.parametrize("scene", MOSD_SCENES)

@@ -39,11 +39,9 @@ side, on the outline of the body it continues.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.spatial import ConvexHull, QhullError
 
-from services.perception.radix import stable_order
+from services.perception import footprint_kernels as kernels
 
 ORIENTATION_STEP = np.deg2rad(0.25)
 """Radians between the rectangle orientations tried."""
@@ -167,95 +165,21 @@ def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: f
     -------
     thin : ndarray of bool, shape (n,)
     """
-    p = np.asarray(points, dtype=np.float64)
+    p = np.ascontiguousarray(points, dtype=np.float64)
     if len(p) < 3:
         return np.zeros(len(p), dtype=bool)
-    centroid, voxel_of = _voxel_centroids(p, voxel)
-    return _thin_voxels(centroid, radius, linearity)[voxel_of]
-
-
-def _voxel_centroids(p: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
-    """Centroids (3, m) of the occupied voxels of ``p`` (n, 3) and each point's voxel (n,)."""
-    # Extremes per column: numpy reduces a length-3 axis row by row, ten times slower.
-    low = np.array([p[:, k].min() for k in range(3)])
-    cell = np.floor((p - low) / voxel).astype(np.int64)
-    dims = np.array([cell[:, k].max() for k in range(3)]) + 1
-    # One integer per voxel: a 1-D unique is many times faster than np.unique(axis=0).
-    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
-    cells = int(dims[0] * dims[1] * dims[2])
-    if cells <= max(4 * len(p), 1 << 16):
-        # The box of an object is small: count per cell and rank the occupied ones, no sort
-        # (np.unique's sorted voxels, inverse and counts).
-        per_cell = np.bincount(key, minlength=cells)
-        occupied = per_cell > 0
-        voxel_of = (np.cumsum(occupied) - 1)[key]
-        count = per_cell[occupied]
-    else:
-        _, voxel_of, count = np.unique(key, return_inverse=True, return_counts=True)
-        voxel_of = voxel_of.ravel()
-    m = len(count)
-    centroid = np.stack([np.bincount(voxel_of, weights=p[:, k], minlength=m) for k in range(3)])
-    return centroid / count, voxel_of
-
-
-def _thin_voxels(centroid: np.ndarray, radius: float, linearity: float,
-                 pairs: np.ndarray | None = None) -> np.ndarray:
-    """Which voxel centroids (3, m) have a line for a ``radius`` neighbourhood, shape (m,).
-
-    ``pairs`` (p, 2): the index pairs of centroids at most ``radius`` apart, when already known.
-    """
-    l2, l1 = _neighbourhood_eigenvalues(centroid, radius, pairs)
-    return (l1 - l2) > linearity * np.maximum(l1, 1e-18)
-
-
-def _edge_components(a: np.ndarray, b: np.ndarray, m: int) -> np.ndarray:
-    """Connected-component label (m,) of ``m`` nodes joined by the edges ``a[k]``-``b[k]`` (each (p,)).
-
-    The graph goes to scipy as CSR rows made here (a stable sort by ``a``), which skips the
-    checks and the conversion of a COO matrix; the labels do not depend on the edges' order.
-    """
-    order = stable_order(a, m)
-    # int32 indices, scipy's own index type: no conversion on the way in.
-    indptr = np.zeros(m + 1, dtype=np.int32)
-    np.cumsum(np.bincount(a, minlength=m), out=indptr[1:])
-    graph = csr_matrix((np.ones(len(a)), b[order].astype(np.int32), indptr), shape=(m, m))
-    return connected_components(graph, directed=False)[1]
-
-
-def _subset_components(pairs: np.ndarray, subset: np.ndarray, m: int) -> np.ndarray:
-    """Connected-component label (k,) of the nodes ``subset`` (k,) of ``m``, joined by the ``pairs``
-    (p, 2) among all ``m`` that have both ends in the subset.
-
-    Those pairs, renumbered to the subset, are the ones a k-d tree of the subset alone finds: one
-    neighbour search serves every subset.
-    """
-    local = np.full(m, -1, dtype=np.int64)
-    local[subset] = np.arange(len(subset))
-    a, b = local[pairs[:, 0]], local[pairs[:, 1]]
-    inside = (a >= 0) & (b >= 0)
-    return _edge_components(a[inside], b[inside], len(subset))
-
-
-def _sorted_group_quantiles(values: np.ndarray, starts: np.ndarray, counts: np.ndarray,
-                            q: np.ndarray) -> np.ndarray:
-    """``np.quantile`` (linear) of groups of ``values`` sorted within each group, shape (groups, len(q)).
-
-    ``starts`` and ``counts`` (groups,) locate each group (at least two values) in ``values``. The
-    arithmetic is numpy's own (virtual index ``(n - 1) q``, its two-sided interpolation), so the
-    quantiles are bit for bit those of ``np.quantile``, without its per-call overhead.
-    """
-    virtual = (counts - 1)[:, None] * q[None, :]
-    previous = np.floor(virtual)
-    gamma = virtual - previous
-    at = starts[:, None] + previous.astype(np.intp)
-    below, above = values[at], values[at + 1]
-    diff = above - below
-    return np.where(gamma >= 0.5, above - diff * (1 - gamma), below + diff * gamma)
+    centroid, voxel_of, _ = kernels.voxel_centroids(p, voxel)
+    l2, l1 = kernels.ball_eigenvalues(centroid, *kernels.neighbour_balls(centroid, radius))
+    return ((l1 - l2) > linearity * np.maximum(l1, 1e-18))[voxel_of]
 
 
 def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, body_piece: float = BODY_PIECE,
                    on_outline: float = ON_OUTLINE, level: float = LEVEL) -> np.ndarray:
     """Which points count in the object's footprint: its body and the thin edges along it, no handles.
+
+    The rule is the module's (thin voxels, the body's pieces, the appendages that run level along
+    the body's outline and touch it), computed by the compiled kernels of
+    :mod:`services.perception.footprint_kernels`.
 
     Parameters
     ----------
@@ -277,107 +201,14 @@ def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, bo
     counts : ndarray of bool, shape (n,)
         All True when the object has no thin part, or is more than ``MOSTLY_THIN`` thin.
     """
-    p = np.asarray(points, dtype=np.float64)
+    p = np.ascontiguousarray(points, dtype=np.float64)
     if len(p) < 3:
         return np.ones(len(p), dtype=bool)
-    centroid, voxel_of = _voxel_centroids(p, THIN_VOXEL)
-    xyz = centroid.T
-    # One neighbour search for the thin-part covariances and for both kinds of pieces: the pairs
-    # closer than ``link`` are among those within the covariance radius.
-    near = cKDTree(xyz).query_pairs(max(THIN_RADIUS, link), output_type="ndarray")
-    gx, gy, gz = (coordinate[near[:, 0]] - coordinate[near[:, 1]] for coordinate in centroid)
-    dist2 = (gx * gx + gy * gy) + gz * gz
-    thin = _thin_voxels(centroid, THIN_RADIUS, THIN_LINEARITY,
-                        near if link <= THIN_RADIUS else near[dist2 <= THIN_RADIUS * THIN_RADIUS])
-    if not thin.any() or np.mean(thin[voxel_of]) > MOSTLY_THIN:
-        return np.ones(len(p), dtype=bool)
-    linked = near[dist2 <= link * link]
-    surface = np.flatnonzero(~thin)
-    piece = _subset_components(linked, surface, len(xyz))
-    piece_size = np.bincount(piece)
-    counts = np.zeros(len(xyz), dtype=bool)
-    counts[surface[(piece_size >= body_piece * piece_size.max())[piece]]] = True
-    xy = xyz @ plane_basis(np.asarray(plane[:3], dtype=np.float64)).T
-    height = xyz @ np.asarray(plane[:3], dtype=np.float64)
-    body_index = np.flatnonzero(counts)
-    body_xy = xy[body_index]
-    rest = np.flatnonzero(~counts)
-    appendage = _subset_components(linked, rest, len(xyz))
-    n_appendages = int(appendage.max(initial=-1)) + 1
-    order = stable_order(appendage, n_appendages)
-    bounds = np.flatnonzero(np.diff(appendage[order])) + 1
-    by_appendage = rest[order]  # appendage g is by_appendage[starts[g]:starts[g] + sizes[g]]
-    starts, sizes = np.r_[0, bounds], np.diff(np.r_[0, bounds, len(rest)])
-    # Cheapest test first, for every appendage at once: a handle rises and falls, an edge of a
-    # box does not.
-    big = sizes >= MIN_APPENDAGE
-    # np.lexsort((height, appendage)): by appendage, then by height, both stable.
-    by_height = np.argsort(height[by_appendage], kind="stable")
-    by_height = by_height[stable_order(appendage[order][by_height], n_appendages)]
-    span = np.zeros(len(starts))
-    if big.any():
-        low, high = _sorted_group_quantiles(height[by_appendage][by_height], starts[big], sizes[big],
-                                            np.array([0.05, 0.95])).T
-        span[big] = high - low
-    body_q = np.array([0.02, 0.98])
-    along_outline = []
-    for g in np.flatnonzero(big & (span <= level)):
-        members = by_appendage[starts[g]:starts[g] + sizes[g]]
-        centre = xy[members].mean(axis=0)
-        along = np.linalg.svd(xy[members] - centre, full_matrices=False)[2][0]
-        # How far the body reaches past the appendage's line on its lesser side (robust to a
-        # stray point): about 0 for an edge of the outline, the body's half-width for a handle.
-        across = np.sort((body_xy - centre) @ np.array([-along[1], along[0]]))
-        low, high = _sorted_group_quantiles(across, np.zeros(1, np.intp), np.array([len(across)]), body_q)[0]
-        if min(high, -low) <= on_outline:
-            along_outline.append(members)
-    if along_outline and len(body_index):
-        # Which of them touch the body: one query for all their voxels, the nearest per appendage.
-        voxels = np.concatenate(along_outline)
-        nearest = cKDTree(xyz[body_index]).query(xyz[voxels], distance_upper_bound=link)[0]
-        first = np.r_[0, np.cumsum([len(m) for m in along_outline])[:-1]]
-        touching = np.minimum.reduceat(nearest, first) <= link
-        counts[voxels[np.repeat(touching, [len(m) for m in along_outline])]] = True
+    centroid, voxel_of, count = kernels.voxel_centroids(p, THIN_VOXEL)
+    normal = np.ascontiguousarray(plane[:3], dtype=np.float64)
+    counts = kernels.footprint_voxels(centroid, count, normal, plane_basis(normal), THIN_RADIUS, THIN_LINEARITY,
+                                      MOSTLY_THIN, link, body_piece, on_outline, level, MIN_APPENDAGE)
     return counts[voxel_of]
-
-
-def _neighbourhood_eigenvalues(xyz: np.ndarray, radius: float,
-                               pairs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The two largest eigenvalues (l2, l1) of the covariance of each point's ``radius`` ball.
-
-    ``xyz`` (3, m) are the points' coordinates (metres); a ball holds the points closer than
-    ``radius``, the point itself included; the covariance is the ball's raw second moments minus
-    the product of its means, as Open3D's ``estimate_covariances``. The pairs come from scipy's
-    k-d tree and the moments from sums over them (one thread, no OpenMP pool to wait for on a busy
-    machine); the eigenvalues of the symmetric 3x3 matrices in closed form (Smith 1961). ``pairs``
-    (p, 2): those pairs of points, when already known.
-    """
-    m = xyz.shape[1]
-    if pairs is None:
-        pairs = cKDTree(xyz.T).query_pairs(radius, output_type="ndarray")
-    own = np.arange(m)
-    i = np.concatenate([pairs[:, 0], pairs[:, 1], own])
-    j = np.concatenate([pairs[:, 1], pairs[:, 0], own])
-    x, y, z = xyz
-    n = np.bincount(i, minlength=m).astype(np.float64)
-
-    def mean(w):
-        """The ball mean of ``w`` (m,), a value per point: products are taken per point, once."""
-        return np.bincount(i, weights=w[j], minlength=m) / n
-
-    mx, my, mz = mean(x), mean(y), mean(z)
-    a, b, c = mean(x * x) - mx * mx, mean(y * y) - my * my, mean(z * z) - mz * mz
-    d, e, f = mean(x * y) - mx * my, mean(y * z) - my * mz, mean(x * z) - mx * mz
-    q = (a + b + c) / 3.0
-    off = d * d + e * e + f * f
-    p = np.sqrt(((a - q) ** 2 + (b - q) ** 2 + (c - q) ** 2 + 2.0 * off) / 6.0)
-    inv = np.divide(1.0, p, out=np.zeros_like(p), where=p > 0)
-    a, b, c, d, e, f = (a - q) * inv, (b - q) * inv, (c - q) * inv, d * inv, e * inv, f * inv
-    half_det = (a * (b * c - e * e) - d * (d * c - e * f) + f * (d * e - b * f)) / 2.0
-    phi = np.arccos(np.clip(half_det, -1.0, 1.0)) / 3.0
-    l1 = q + 2.0 * p * np.cos(phi)
-    l3 = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-    return 3.0 * q - l1 - l3, l1
 
 
 def table_size(points: np.ndarray, plane: np.ndarray, ignore_thin_parts: bool = True) -> np.ndarray:
