@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from services.perception import segmentation_kernels as kernels
 from services.perception.blob_merges import merge_occluded_parts, merge_same_colour_neighbours
 from services.perception.creases import crease_boundary, grid_normals, planar, sq_dist
 
@@ -264,33 +265,10 @@ def grid_members(points: np.ndarray, width: int, height: int, grid: np.ndarray, 
         Their labels.
     """
     s = max(1, int(config.stride))
-    cell_r, cell_c = np.nonzero(labels >= 0)
-    cell_labels = labels[cell_r, cell_c]
-    cell_points = grid[cell_r, cell_c]
-    # The s x s pixels of each cell, in row-major order of the image.
-    dr, dc = np.divmod(np.arange(s * s), s)
-    rows = (cell_r * s)[:, None] + dr
-    cols = (cell_c * s)[:, None] + dc
-    cell = np.broadcast_to(np.arange(len(cell_r))[:, None], rows.shape)
-    index = rows * width + cols
-    if height % s or width % s:  # cells on the last row or column may be cut by the border
-        inside = (rows < height) & (cols < width)
-        index, cell, rows = index[inside], cell[inside], rows[inside]
-    else:
-        index, cell, rows = index.ravel(), cell.ravel(), rows.ravel()
-    # Per coordinate (contiguous columns), the same arithmetic as signed_distance and sq_dist.
-    p = [points[:, k][index] for k in range(3)]
-    q = [cell_points[:, k][cell] for k in range(3)]
-    a, b, c, d = (np.float32(v) for v in plane)
-    gap = [p[k] - q[k] for k in range(3)]
-    with np.errstate(invalid="ignore"):
-        keep = (p[0] * a + p[1] * b + p[2] * c + d > config.min_height) & \
-            (gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2] < config.assign_distance ** 2)
-    index, label, rows = index[keep], cell_labels[cell[keep]], rows[keep]
-    # Cells come row-major, so the pixels of one image row are in ascending order already: a
-    # stable sort by row, then by label, orders them (small integers: numpy's radix sort).
-    order = np.argsort(rows.astype(np.int16 if height < 2**15 else np.int64), kind="stable")
-    index, label = index[order], label[order]
-    order = np.argsort(label.astype(np.int16 if len(cell_r) < 2**15 else np.int64), kind="stable")
-    return index[order], label[order]
-
+    # One pass over the labelled cells' pixels (compiled), the same float32 arithmetic as
+    # signed_distance and sq_dist: the thresholds are float32, as numpy compares a float32
+    # array with a Python float.
+    return kernels.grid_members(np.ascontiguousarray(points, dtype=np.float32), int(width), int(height), s,
+                                np.ascontiguousarray(grid, dtype=np.float32), np.ascontiguousarray(labels, dtype=np.int64),
+                                np.asarray(plane, dtype=np.float32), np.float32(config.min_height),
+                                np.float32(config.assign_distance ** 2))
