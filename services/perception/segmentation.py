@@ -37,7 +37,7 @@ from scipy import ndimage
 
 from services.perception import segmentation_kernels as kernels
 from services.perception.blob_merges import merge_occluded_parts, merge_same_colour_neighbours
-from services.perception.creases import crease_boundary, grid_normals, planar, sq_dist
+from services.perception.creases import normals_and_creases, planar, sq_dist
 
 
 @dataclass
@@ -211,8 +211,7 @@ def segment_grid(grid: np.ndarray, candidate: np.ndarray, viewpoint, config: Seg
     c0, c1 = max(0, cols_any[0] - margin), min(gw, cols_any[-1] + margin + 1)
     window = planar(grid[r0:r1, c0:c1])
     cand = candidate[r0:r1, c0:c1]
-    normals, smoothed = grid_normals(window, viewpoint, config.smoothing, config.normal_step)
-    boundary = crease_boundary(normals, smoothed, config)
+    normals, boundary = normals_and_creases(window, viewpoint, config)
     core = cand & ~boundary
     # Distances to the sensor: depth noise and occlusion are about range, whatever the frame.
     ranges = np.sqrt(sq_dist(window, np.asarray(viewpoint, dtype=np.float32)))

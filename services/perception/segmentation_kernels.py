@@ -68,3 +68,128 @@ def grid_members(points, width, height, stride, grid, labels, plane, min_height,
         label_out[count[label]] = label
         count[label] += 1
     return index_out, label_out
+
+
+@numba.njit(**_JIT)
+def _uniform_line(line, size, out):
+    """scipy's ``uniform_filter1d`` of one line (mode "constant", cval 0, origin 0): the mean of
+    ``line[i - size // 2 : i + size - size // 2]`` from a running sum in double that adds and
+    removes one value at a time, as its C loop does."""
+    length = len(line)
+    before = size // 2
+    tmp = 0.0
+    for k in range(size):
+        at = k - before
+        if 0 <= at < length:
+            tmp += line[at]
+    out[0] = tmp / size
+    for i in range(1, length):
+        enter, leave = i - 1 + size - before, i - 1 - before
+        v_enter = np.float64(line[enter]) if 0 <= enter < length else 0.0
+        v_leave = np.float64(line[leave]) if 0 <= leave < length else 0.0
+        tmp += v_enter - v_leave
+        out[i] = tmp / size
+
+
+@numba.njit(**_JIT)
+def uniform_filter(image, size):
+    """``scipy.ndimage.uniform_filter(image, size, mode="constant")`` of a float32 (H, W) image:
+    the columns first, then the rows, the pass between them stored as float32."""
+    h, w = image.shape
+    between = np.empty((h, w), dtype=np.float32)
+    column = np.empty(h, dtype=np.float32)
+    out_column = np.empty(h, dtype=np.float32)
+    for c in range(w):
+        for r in range(h):
+            column[r] = image[r, c]
+        _uniform_line(column, size, out_column)
+        for r in range(h):
+            between[r, c] = out_column[r]
+    out = np.empty((h, w), dtype=np.float32)
+    for r in range(h):
+        _uniform_line(between[r], size, out[r])
+    return out
+
+
+@numba.njit(**_JIT)
+def normals_and_creases(grid, viewpoint, smoothing, step, offset, cos_limit, step_limit):
+    """Normals of the smoothed point image and the crease pixels (see ``creases``).
+
+    ``grid`` (H, W, 3) float32, NaN where invalid; ``viewpoint`` (3,) float32; ``cos_limit``
+    float64 (the cosine of the concave angle), ``step_limit`` float32 (twice the step). Returns
+    the normals (3, H, W) float32 (unit, towards the viewpoint, NaN where undefined), the
+    smoothed points (3, H, W) float32 and the boundary (H, W) bool, dilated by a cross.
+    """
+    h, w, _ = grid.shape
+    valid = np.empty((h, w), dtype=np.float32)
+    for r in range(h):
+        for c in range(w):
+            ok = np.isfinite(grid[r, c, 0]) and np.isfinite(grid[r, c, 1]) and np.isfinite(grid[r, c, 2])
+            valid[r, c] = 1.0 if ok else 0.0
+    smoothed = np.empty((3, h, w), dtype=np.float32)
+    if smoothing > 1:
+        weight = uniform_filter(valid, smoothing)
+        filled = np.empty((h, w), dtype=np.float32)
+        for ch in range(3):
+            for r in range(h):
+                for c in range(w):
+                    filled[r, c] = grid[r, c, ch] if valid[r, c] else np.float32(0.0)
+            mean = uniform_filter(filled, smoothing)
+            for r in range(h):
+                for c in range(w):
+                    smoothed[ch, r, c] = mean[r, c] / weight[r, c] if valid[r, c] else np.float32(np.nan)
+    else:
+        for ch in range(3):
+            for r in range(h):
+                for c in range(w):
+                    smoothed[ch, r, c] = grid[r, c, ch]
+    normals = np.full((3, h, w), np.float32(np.nan), dtype=np.float32)
+    vx, vy, vz = viewpoint[0], viewpoint[1], viewpoint[2]
+    for r in range(step, h - step):
+        for c in range(step, w - step):
+            ax = smoothed[0, r, c + step] - smoothed[0, r, c - step]
+            ay = smoothed[1, r, c + step] - smoothed[1, r, c - step]
+            az = smoothed[2, r, c + step] - smoothed[2, r, c - step]
+            bx = smoothed[0, r + step, c] - smoothed[0, r - step, c]
+            by = smoothed[1, r + step, c] - smoothed[1, r - step, c]
+            bz = smoothed[2, r + step, c] - smoothed[2, r - step, c]
+            nx = ay * bz - az * by
+            ny = az * bx - ax * bz
+            nz = ax * by - ay * bx
+            norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+            nx, ny, nz = nx / norm, ny / norm, nz / norm
+            tx = vx - smoothed[0, r, c]
+            ty = vy - smoothed[1, r, c]
+            tz = vz - smoothed[2, r, c]
+            if nx * tx + ny * ty + nz * tz < 0:
+                nx, ny, nz = -nx, -ny, -nz
+            normals[0, r, c] = nx
+            normals[1, r, c] = ny
+            normals[2, r, c] = nz
+    cut = np.zeros((h, w), dtype=np.bool_)
+    s = offset
+    for axis in range(2):
+        dr, dc = (1, 0) if axis == 0 else (0, 1)
+        for r in range(s * dr, h - s * dr):
+            for c in range(s * dc, w - s * dc):
+                ra, ca, rb, cb = r - s * dr, c - s * dc, r + s * dr, c + s * dc
+                n0a, n1a, n2a = normals[0, ra, ca], normals[1, ra, ca], normals[2, ra, ca]
+                n0b, n1b, n2b = normals[0, rb, cb], normals[1, rb, cb], normals[2, rb, cb]
+                cos = n0a * n0b + n1a * n1b + n2a * n2b
+                d0 = smoothed[0, ra, ca] - smoothed[0, rb, cb]
+                d1 = smoothed[1, ra, ca] - smoothed[1, rb, cb]
+                d2 = smoothed[2, ra, ca] - smoothed[2, rb, cb]
+                da = n0a * d0 + n1a * d1 + n2a * d2
+                db = n0b * d0 + n1b * d1 + n2b * d2
+                # LCCP: the fold is convex when the normals open away from each other.
+                concave = da - db < 0
+                along = abs(da) + abs(db)
+                if (cos < cos_limit and concave) or (cos >= cos_limit and along > step_limit):
+                    cut[r, c] = True
+    # A one-pixel band can leak through diagonal gaps; two pixels do not.
+    boundary = np.zeros((h, w), dtype=np.bool_)
+    for r in range(h):
+        for c in range(w):
+            boundary[r, c] = cut[r, c] or (r > 0 and cut[r - 1, c]) or (r + 1 < h and cut[r + 1, c]) \
+                or (c > 0 and cut[r, c - 1]) or (c + 1 < w and cut[r, c + 1])
+    return normals, smoothed, boundary
