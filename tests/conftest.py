@@ -40,6 +40,16 @@ def wait_for(predicate: Callable[[], bool], timeout: float = 20.0, interval: flo
     return bool(predicate())
 
 
+@pytest.fixture(scope="session", autouse=True)
+def perception_kernels() -> None:
+    """The perception kernels compiled (or loaded from numba's cache) once, before any test: the
+    services each test starts then load them in a fraction of a second instead of compiling them
+    within a test's timeouts."""
+    from services.perception.warmup import compile_kernels
+
+    compile_kernels()
+
+
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """``../shared/data`` beside the checkout; skips when a user's clone has none."""

@@ -16,6 +16,10 @@ def start(session, keys, args, log):
 
     from services.perception.node import PerceptionNode
     from services.perception.pipeline import PerceptionPipeline
+    from services.perception.warmup import compile_kernels
+
+    # Before subscribing: no cloud waits for the compiler (seconds without numba's cache).
+    log.info("perception kernels ready in %.1f s", compile_kernels())
 
     # The pipeline's matrix products are on (N, 3) arrays, far too small for several BLAS threads;
     # a second OpenBLAS thread only spins and takes a core from Zenoh and the other services.

@@ -416,3 +416,42 @@ def footprint_voxels(xyz, count, normal, basis, thin_radius, linearity, mostly_t
             for t in range(first[g], first[g + 1]):
                 counts[grouped[t]] = True
     return counts
+
+
+@numba.njit(**_JIT)
+def outside_octagon(x, y):
+    """Which of the 2-D points ``x``, ``y`` (n,) float64 may be vertices of their convex hull
+    (Akl & Toussaint 1978), shape (n,) bool: all but those strictly inside the polygon of the
+    points extreme in eight directions (every 45 degrees, counter-clockwise from +x), which is
+    inside the hull. The extremes are the first of equal ones (``np.argmax``'s), the tests the
+    same float64 products and differences as before."""
+    n = len(x)
+    extreme = np.zeros(8, dtype=np.int64)
+    best = np.empty(8)
+    for k in range(8):
+        best[k] = -np.inf
+    for i in range(n):
+        s, d = x[i] + y[i], x[i] - y[i]
+        # max x, max s, max y, min d, min x, min s, min y, max d
+        values = (x[i], s, y[i], -d, -x[i], -s, -y[i], d)
+        for k in range(8):
+            if values[k] > best[k]:
+                best[k] = values[k]
+                extreme[k] = i
+    keep = np.zeros(n, dtype=np.bool_)
+    for k in range(8):
+        keep[extreme[k]] = True
+    for i in range(n):
+        if keep[i]:
+            continue
+        inside = True
+        for k in range(8):
+            a, b = extreme[k], extreme[(k + 1) % 8]
+            ax, ay, bx, by = x[a], y[a], x[b], y[b]
+            if ax == bx and ay == by:
+                continue
+            if not (bx - ax) * (y[i] - ay) - (by - ay) * (x[i] - ax) > 0:
+                inside = False
+                break
+        keep[i] = not inside
+    return keep

@@ -130,21 +130,10 @@ def _outside_octagon(xy: np.ndarray) -> np.ndarray:
 
     The points extreme in eight directions (every 45 degrees) span a convex polygon inside the
     hull; a point strictly inside it is no hull vertex. The hull of the rest is the same, found
-    on a fraction of the points.
+    on a fraction of the points (one compiled pass, :func:`footprint_kernels.outside_octagon`).
     """
-    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])  # eight passes over each
-    s, d = x + y, x - y
-    extreme = [np.argmax(x), np.argmax(s), np.argmax(y), np.argmin(d),
-               np.argmin(x), np.argmin(s), np.argmin(y), np.argmax(d)]  # counter-clockwise
-    corners = xy[extreme]
-    keep = np.zeros(len(xy), dtype=bool)
-    keep[extreme] = True
-    inside = np.ones(len(xy), dtype=bool)
-    for (ax, ay), (bx, by) in zip(corners.tolist(), np.roll(corners, -1, axis=0).tolist()):
-        if ax == bx and ay == by:
-            continue
-        inside &= (bx - ax) * (y - ay) - (by - ay) * (x - ax) > 0
-    return keep | ~inside
+    return kernels.outside_octagon(np.ascontiguousarray(xy[:, 0], dtype=np.float64),
+                                   np.ascontiguousarray(xy[:, 1], dtype=np.float64))
 
 
 def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: float = THIN_LINEARITY,
