@@ -106,3 +106,32 @@ def test_bounds_check_refuses_what_it_did(values, ok):
     else:
         with pytest.raises(ContractError, match="not physically plausible"):
             _bounded(arr, "points", 1000.0)
+
+
+def _octagon_in_numpy(xy):
+    x, y = xy[:, 0], xy[:, 1]
+    s, d = x + y, x - y
+    extreme = [np.argmax(x), np.argmax(s), np.argmax(y), np.argmin(d),
+               np.argmin(x), np.argmin(s), np.argmin(y), np.argmax(d)]
+    corners = xy[extreme]
+    keep = np.zeros(len(xy), dtype=bool)
+    keep[extreme] = True
+    inside = np.ones(len(xy), dtype=bool)
+    for (ax, ay), (bx, by) in zip(corners.tolist(), np.roll(corners, -1, axis=0).tolist()):
+        if ax == bx and ay == by:
+            continue
+        inside &= (bx - ax) * (y - ay) - (by - ay) * (x - ax) > 0
+    return keep | ~inside
+
+
+def test_kernel_octagon_filter_is_numpys_and_keeps_the_hull():
+    from scipy.spatial import ConvexHull
+
+    rng = np.random.default_rng(6)
+    for t in range(300):
+        xy = rng.normal(size=(int(rng.integers(3, 2000)), 2)) * rng.uniform(0.01, 1, 2)
+        if t % 3 == 0:
+            xy = np.round(xy, 2)  # ties among the extremes
+        got = kernels.outside_octagon(xy[:, 0].copy(), xy[:, 1].copy())
+        assert np.array_equal(got, _octagon_in_numpy(xy))
+        assert got[ConvexHull(xy).vertices].all()
