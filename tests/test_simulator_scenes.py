@@ -2,7 +2,7 @@
 objects apart and in view, the instruction naming the target."""
 from __future__ import annotations
 
-import hashlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,27 +10,42 @@ import pytest
 from services.simulator import scene as scene_mod
 from services.simulator.scenario import Scenario
 
-# sha256 (first 20 hex digits) of the frame's points, colours and labels, the joint channels and the
-# text of situations 0, 17 and 124 of seed 0 as the one-object scenario made them before scenes could
-# hold several objects.
-ONE_OBJECT = {0: "c3e9c2a58c37fad1dceb", 17: "ec12e96c9a067a69aada", 124: "0aac1e53141bbd1db008"}
+# Situations 0, 17 and 124 of seed 0 as the one-object scenario made them before scenes could hold
+# several objects (written by the code of that time's tree, 18f625b): the frame at every 8th row
+# and column (points, colours, labels), the number of valid pixels, the joint channels and the text.
+ONE_OBJECT = Path(__file__).parent / "data" / "one_object_frames.npz"
 
 
-def _fingerprint(sit) -> str:
+def assert_same_situation(sit, ref: dict, i: int) -> None:
+    """The situation as the reference holds it: text, labels and valid pixels exact, the points
+    within 1e-6 m, a colour within 1 of 255, the joints within 1e-12. Not bit for bit: the points
+    come from Open3D's ray casting, whose last bits may depend on the CPU's vector instructions
+    (the sha256 of these frames that an earlier version of this test kept, recorded on another
+    machine, is not what the same code gives on an AMD EPYC with AVX2); a pose moved by a
+    micrometre, a label or a colour changed still fails.
+    """
     frame = sit.frame()
-    h = hashlib.sha256()
-    for a in (frame.points, frame.colors, frame.labels):
-        h.update(np.ascontiguousarray(a).tobytes())
-    for k in sorted(sit.trajectory.channels):
-        h.update(np.asarray(sit.trajectory.channels[k]).tobytes())
-    h.update(sit.text.encode())
-    return h.hexdigest()[:20]
+    sub = (np.arange(frame.height)[::8, None] * frame.width + np.arange(frame.width)[None, ::8]).ravel()
+    assert sit.text == str(ref[f"{i}/text"])
+    assert np.count_nonzero(np.isfinite(frame.points[:, 0])) == int(ref[f"{i}/valid"])
+    assert np.array_equal(frame.labels[sub], ref[f"{i}/labels"])
+    points = ref[f"{i}/points"]
+    assert np.array_equal(np.isnan(frame.points[sub]), np.isnan(points))
+    np.testing.assert_allclose(frame.points[sub], points, rtol=0, atol=1e-6)
+    assert np.abs(frame.colors[sub].astype(int) - ref[f"{i}/colors"]).max() <= 1
+    channels = sorted(k.split("/", 2)[2] for k in ref if k.startswith(f"{i}/joint/"))
+    assert sorted(sit.trajectory.channels) == channels
+    for k in channels:
+        np.testing.assert_allclose(sit.trajectory.channels[k], ref[f"{i}/joint/{k}"], rtol=1e-12, atol=1e-12)
 
 
-def test_one_object_is_the_papers_scenario_bit_for_bit():
+def test_one_object_is_the_papers_scenario():
     scenario = Scenario(0, objects=1)
     assert len(scenario) == 125 and scenario[17].situation == "sim0-017"
-    assert {i: _fingerprint(scenario[i]) for i in ONE_OBJECT} == ONE_OBJECT
+    with np.load(ONE_OBJECT) as data:
+        ref = dict(data)
+    for i in (0, 17, 124):
+        assert_same_situation(scenario[i], ref, i)
     assert scenario[0].others == () and scenario[0].scene.others == ()
 
 
