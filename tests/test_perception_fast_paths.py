@@ -135,3 +135,26 @@ def test_kernel_octagon_filter_is_numpys_and_keeps_the_hull():
         got = kernels.outside_octagon(xy[:, 0].copy(), xy[:, 1].copy())
         assert np.array_equal(got, _octagon_in_numpy(xy))
         assert got[ConvexHull(xy).vertices].all()
+
+
+def test_kernel_nearest_pixels_is_the_first_nearest_pair():
+    from services.perception.segmentation_kernels import nearest_pixels
+
+    rng = np.random.default_rng(7)
+    found = 0
+    for _ in range(300):
+        pa = rng.integers(0, 80, size=(int(rng.integers(1, 120)), 2)).astype(np.float64)
+        pb = rng.integers(40, 140, size=(int(rng.integers(1, 120)), 2)).astype(np.float64)
+        candidates = np.flatnonzero(rng.random(len(pa)) < 0.7)
+        bound = float(rng.uniform(5, 60))
+        got = nearest_pixels(pa, candidates, pb, pb.min(axis=0), pb.max(axis=0), bound)
+        # Integer pixels tie often: the first candidate of the least distance, its first pixel.
+        d = np.sqrt(((pa[candidates][:, None, :] - pb[None, :, :]) ** 2).sum(axis=2)) if len(candidates) else np.zeros((0, 1))
+        d[d >= bound] = np.inf
+        if not np.isfinite(d).any():
+            assert got[0] == -1 and got[1] == -1 and got[2] == np.inf
+            continue
+        m = int(np.argmin(d.min(axis=1)))
+        assert got == (m, int(np.argmin(d[m])), d[m].min())
+        found += 1
+    assert found > 100

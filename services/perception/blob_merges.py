@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
+from services.perception import segmentation_kernels as kernels
 from services.perception.color import MERGE_BINS, MERGE_HUES, color_bins, histogram_intersection, label_histograms
 from services.perception.creases import row_dot
 from services.perception.radix import stable_order
@@ -183,7 +183,6 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     pixels = [rc[starts[k]:starts[k + 1]] for k in range(n)]
     # Only the outline matters for nearest pixels; a subsample keeps the cost low.
     outline = [p[:: max(1, len(p) // 400)].astype(np.float64) for p in pixels]
-    trees: dict[int, cKDTree] = {}  # built when a blob is first queried
     # Bounding boxes: a pair whose boxes are further apart than the gap has no pair of pixels
     # close enough, and needs no query.
     lo, hi = np.full((n, 2), np.inf), np.full((n, 2), -np.inf)
@@ -205,17 +204,14 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
                                    <= (config.merge_gap_pixels + 1) ** 2)
             if not len(close):
                 continue
-            if b not in trees:
-                trees[b] = cKDTree(outline[b])
-            dist, j = trees[b].query(pa[close], distance_upper_bound=config.merge_gap_pixels)
-            m = int(np.argmin(dist))
-            if not np.isfinite(dist[m]) or dist[m] < 2:
+            m, j, dist = kernels.nearest_pixels(pa, close, outline[b], lo[b], hi[b], float(config.merge_gap_pixels))
+            if m < 0 or dist < 2:
                 continue  # too far apart, or touching (then the crease test split them on purpose)
-            p0, p1 = pa[close[m]].astype(int), outline[b][j[m]].astype(int)
+            p0, p1 = pa[close[m]].astype(int), outline[b][j].astype(int)
             z0, z1 = ranges[p0[0], p0[1]], ranges[p1[0], p1[1]]
             if not abs(z0 - z1) <= config.merge_depth:
                 continue
-            t = np.linspace(0.0, 1.0, int(dist[m]) + 2)[1:-1]
+            t = np.linspace(0.0, 1.0, int(dist) + 2)[1:-1]
             rr = np.round(p0[0] + (p1[0] - p0[0]) * t).astype(int)
             cc = np.round(p0[1] + (p1[1] - p0[1]) * t).astype(int)
             between = labels[rr, cc]

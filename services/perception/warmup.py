@@ -20,6 +20,7 @@ import numpy as np
 def compile_kernels() -> float:
     """Call every kernel once, through the functions the pipeline calls them with (the same
     argument types, so the same compiled signatures); returns the seconds it took."""
+    from services.perception import segmentation_kernels
     from services.perception.creases import normals_and_creases
     from services.perception.segmentation import SegmentationConfig, grid_members
     from services.perception.table_size import table_size, thin_part_mask
@@ -40,6 +41,9 @@ def compile_kernels() -> float:
     normals, _ = normals_and_creases(grid, np.zeros(3), config)
     labels = np.where(np.isfinite(normals[..., 0]), 0, -1).astype(np.int64)
     grid_members(points, w, h, grid, labels, np.array([0.0, 0.0, -1.0, 0.9]), config)
+    pixels = rng.integers(0, 50, size=(40, 2)).astype(np.float64)
+    segmentation_kernels.nearest_pixels(pixels, np.arange(20), pixels[20:], pixels[20:].min(axis=0),
+                                        pixels[20:].max(axis=0), 60.0)
     return time.perf_counter() - start
 
 
