@@ -158,3 +158,49 @@ def test_kernel_nearest_pixels_is_the_first_nearest_pair():
         assert got == (m, int(np.argmin(d[m])), d[m].min())
         found += 1
     assert found > 100
+
+
+def _contacts_in_numpy(grid, labels, reach, near):
+    """The colour merge's contact counts as the per-direction numpy comparisons had them."""
+    h, w = labels.shape
+    n = int(labels.max()) + 1
+    pw = w + 2 * reach
+    padded = np.full((h + reach, pw), -1, dtype=np.int32)
+    padded[:h, reach:reach + w] = labels
+    flat = padded.ravel()
+    coords = [np.ascontiguousarray(grid[..., k]).ravel() for k in range(3)]
+    keys = []
+    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        for k in range(1, reach + 1):
+            r, c = dr * k, dc * k
+            step = r * pw + c
+            first = np.flatnonzero(flat[:-step] != flat[step:])
+            la, lb = flat[first], flat[first + step]
+            both = (la >= 0) & (lb >= 0)
+            first, la, lb = first[both], la[both], lb[both]
+            row, col = np.divmod(first, pw)
+            at = row * w + (col - reach)
+            other = at + (r * w + c)
+            with np.errstate(invalid="ignore"):
+                gx, gy, gz = (q[at] - q[other] for q in coords)
+                close = gx * gx + gy * gy + gz * gz < near
+            la, lb = la[close].astype(np.int64), lb[close].astype(np.int64)
+            keys.append(np.minimum(la, lb) * n + np.maximum(la, lb))
+    keys, counts = np.unique(np.concatenate(keys), return_counts=True)
+    return {(int(key // n), int(key % n)): int(cnt) for key, cnt in zip(keys, counts)}
+
+
+def test_kernel_contact_counts_are_the_per_direction_comparisons():
+    from services.perception.segmentation_kernels import contact_counts
+
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        h, w = int(rng.integers(5, 60)), int(rng.integers(5, 60))
+        labels = rng.integers(-1, 5, size=(h, w)).repeat(2, axis=0)[:h]
+        grid = (rng.normal(size=(h, w, 3)) * 0.01).astype(np.float32)
+        grid[rng.random((h, w)) < 0.05] = np.nan
+        touching = contact_counts(labels, *(np.ascontiguousarray(grid[..., k]) for k in range(3)), 3,
+                                  np.float32(0.02 ** 2), int(labels.max()) + 1)
+        got = {(int(a), int(b)): int(touching[a, b]) for a, b in zip(*np.nonzero(touching))}
+        want = _contacts_in_numpy(grid, labels, 3, 0.02 ** 2)
+        assert got == want and len(want) > 0

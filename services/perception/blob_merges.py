@@ -68,39 +68,13 @@ def merge_same_colour_neighbours(grid: np.ndarray, colors: np.ndarray | None, la
     n = int(labels.max()) + 1
     if n < 2 or colors is None or config.colour_similarity > 1.0:
         return labels
-    h, w = labels.shape
-    pair_keys = []
-    # The labels with a border of -1 as wide as the contact reach, flattened: the pixel ``k``
-    # pixels away in any direction is a fixed step in the flat array, each direction one
-    # contiguous comparison, and a step past the image's edge lands on the border, no label.
-    reach = config.contact_pixels
-    pw = w + 2 * reach
-    padded = np.full((h + reach, pw), -1, dtype=np.int32)  # half the memory to compare, twelve times
-    padded[:h, reach:reach + w] = labels
-    flat_labels = padded.ravel()
-    coords = [np.ascontiguousarray(grid[..., k]).ravel() for k in range(3)]
-    for dr, dc in ((0, 1), (1, 0), (1, 1), (1, -1)):
-        for k in range(1, reach + 1):
-            r, c = dr * k, dc * k
-            step = r * pw + c
-            first = np.flatnonzero(flat_labels[:-step] != flat_labels[step:])
-            la, lb = flat_labels[first], flat_labels[first + step]
-            both = (la >= 0) & (lb >= 0)
-            first, la, lb = first[both], la[both], lb[both]
-            if not len(first):
-                continue
-            row, col = np.divmod(first, pw)
-            at = row * w + (col - reach)  # the first pixel in the window, and the second
-            other = at + (r * w + c)
-            with np.errstate(invalid="ignore"):
-                gx, gy, gz = (q[at] - q[other] for q in coords)
-                near = gx * gx + gy * gy + gz * gz < config.assign_distance ** 2
-            la, lb = la[near].astype(np.int64), lb[near].astype(np.int64)
-            pair_keys.append(np.minimum(la, lb) * n + np.maximum(la, lb))
-    if not pair_keys:
-        return labels
-    keys, counts = np.unique(np.concatenate(pair_keys), return_counts=True)
-    contacts = {(int(key // n), int(key % n)): int(cnt) for key, cnt in zip(keys, counts)}
+    # Every pixel against those up to ``contact_pixels`` away in the four forward directions
+    # (one compiled pass; the same float32 distances as the per-direction comparisons it replaced).
+    touching = kernels.contact_counts(np.ascontiguousarray(labels, dtype=np.int64),
+                                      *(np.ascontiguousarray(grid[..., k], dtype=np.float32) for k in range(3)),
+                                      int(config.contact_pixels), np.float32(config.assign_distance ** 2), n)
+    xs, ys = np.nonzero(touching)
+    contacts = {(int(x), int(y)): int(touching[x, y]) for x, y in zip(xs, ys)}
     if not contacts:
         return labels
     flat = labels.ravel()

@@ -223,3 +223,36 @@ def nearest_pixels(pa, candidates, pb, lo, hi, bound):
     if best_i < 0:
         return -1, -1, np.inf
     return best_i, best_j, np.sqrt(best2)
+
+
+@numba.njit(**_JIT)
+def contact_counts(labels, x, y, z, reach, near2, n):
+    """How many pixel pairs of two blobs touch, shape (n, n) int64, upper triangle (a < b).
+
+    ``labels`` (H, W) int64 (-1: none), ``x``, ``y``, ``z`` (H, W) float32 the points. A pair is
+    a pixel and the pixel ``k = 1 .. reach`` steps from it along a row, a column or a diagonal
+    (four directions forward), of two different blobs, closer than ``sqrt(near2)`` (float32).
+    """
+    h, w = labels.shape
+    count = np.zeros((n, n), dtype=np.int64)
+    for r in range(h):
+        for c in range(w):
+            la = labels[r, c]
+            if la < 0:
+                continue
+            for direction in range(4):
+                dr, dc = (0, 1) if direction == 0 else (1, 0) if direction == 1 else (1, 1) if direction == 2 else (1, -1)
+                for k in range(1, reach + 1):
+                    r2, c2 = r + dr * k, c + dc * k
+                    if r2 >= h or c2 < 0 or c2 >= w:
+                        break
+                    lb = labels[r2, c2]
+                    if lb < 0 or lb == la:
+                        continue
+                    gx, gy, gz = x[r, c] - x[r2, c2], y[r, c] - y[r2, c2], z[r, c] - z[r2, c2]
+                    if gx * gx + gy * gy + gz * gz < near2:
+                        if la < lb:
+                            count[la, lb] += 1
+                        else:
+                            count[lb, la] += 1
+    return count

@@ -44,6 +44,10 @@ def compile_kernels() -> float:
     pixels = rng.integers(0, 50, size=(40, 2)).astype(np.float64)
     segmentation_kernels.nearest_pixels(pixels, np.arange(20), pixels[20:], pixels[20:].min(axis=0),
                                         pixels[20:].max(axis=0), 60.0)
+    blobs = np.where(np.isfinite(normals[..., 0]), np.arange(normals.shape[1]) // 4, -1).astype(np.int64)
+    segmentation_kernels.contact_counts(blobs, *(np.ascontiguousarray(grid[..., k]) for k in range(3)),
+                                        config.contact_pixels, np.float32(config.assign_distance ** 2),
+                                        int(blobs.max()) + 1)
     return time.perf_counter() - start
 
 
