@@ -1,4 +1,5 @@
-"""Viewpoint Feature Histogram (VFH) of one object cloud, in numpy.
+"""Viewpoint Feature Histogram (VFH) of one object cloud, in numpy (the published variant's
+per-point loop compiled by numba).
 
 Open3D has no VFH, so it is written here. Two variants share the layout of
 PCL's ``VFHSignature308``::
@@ -55,6 +56,7 @@ import ctypes
 import ctypes.util
 import functools
 
+import numba
 import numpy as np
 
 __all__ = ["compute_vfh", "VFH_SIZE", "N_BINS_ANGLE", "N_BINS_DISTANCE", "N_BINS_VIEWPOINT",
@@ -114,17 +116,6 @@ def compute_vfh(points, normals, viewpoint=(0.0, 0.0, 0.0), pcl_compat: bool = F
 
 # --------------------------------------------------------------------------- published
 
-def _bin(x: np.ndarray, lo: float, hi: float, n_bins: int) -> np.ndarray:
-    idx = np.floor((x - lo) / (hi - lo) * n_bins).astype(np.int64)
-    return np.clip(idx, 0, n_bins - 1)
-
-
-def _distribution(idx: np.ndarray, n_bins: int) -> np.ndarray:
-    h = np.bincount(idx, minlength=n_bins).astype(np.float64)
-    total = h.sum()
-    return h / total if total > 0 else h
-
-
 def _vfh_published(p: np.ndarray, n: np.ndarray, vp: np.ndarray) -> np.ndarray:
     # Component arrays: numpy is far slower on (N, 3) rows (np.cross, einsum)
     # than on contiguous (N,) columns.
@@ -139,6 +130,8 @@ def _vfh_published(p: np.ndarray, n: np.ndarray, vp: np.ndarray) -> np.ndarray:
         raise ValueError(f"VFH needs at least 2 points with finite normals, got {len(px)}")
     nx, ny, nz = nx / norm, ny / norm, nz / norm
 
+    # The means are numpy's (pairwise sums); the per-point features and their bins one compiled
+    # loop (_published_counts), the same float64 arithmetic as the numpy expressions it replaced.
     c = np.array([px.mean(), py.mean(), pz.mean()])
     u = np.array([nx.mean(), ny.mean(), nz.mean()])
     u_len = np.linalg.norm(u)
@@ -150,42 +143,66 @@ def _vfh_published(p: np.ndarray, n: np.ndarray, vp: np.ndarray) -> np.ndarray:
         u = to_vp / max(vp_len, 1e-12)
     else:
         u = u / u_len
-    u0, u1, u2 = u
+    view_dir = to_vp / vp_len if vp_len > 0 else u
+    counts = _published_counts(px, py, pz, nx, ny, nz, c, u, np.ascontiguousarray(view_dir, dtype=np.float64))
+    out = np.empty(VFH_SIZE)
+    for block in VFH_BLOCKS.values():
+        h = counts[block].astype(np.float64)
+        total = h.sum()
+        out[block] = h / total if total > 0 else h
+    return out.astype(np.float32)
 
-    dx, dy, dz = px - c[0], py - c[1], pz - c[2]
-    dist = np.sqrt(dx * dx + dy * dy + dz * dz)
-    dmax = dist.max()
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ex, ey, ez = dx / dist, dy / dist, dz / dist
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _published_bin(x, lo, hi, n_bins):
+    """``floor((x - lo) / (hi - lo) * n_bins)`` clipped to the bins (a NaN to the first)."""
+    if not x == x:
+        return 0
+    k = np.floor((x - lo) / (hi - lo) * n_bins)
+    if k < 0:
+        return 0
+    if k > n_bins - 1:
+        return n_bins - 1
+    return int(k)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _published_counts(px, py, pz, nx, ny, nz, c, u, view_dir):
+    """Point counts (308,) int64 of the five blocks of the published VFH (see the module)."""
+    m = len(px)
+    u0, u1, u2 = u[0], u[1], u[2]
+    dist = np.empty(m)
+    dmax = -np.inf
+    for i in range(m):
+        dx, dy, dz = px[i] - c[0], py[i] - c[1], pz[i] - c[2]
+        dist[i] = np.sqrt(dx * dx + dy * dy + dz * dz)
+        if dist[i] > dmax:
+            dmax = dist[i]
+    counts = np.zeros(VFH_SIZE, dtype=np.int64)
+    tiny = 1e-12 * max(dmax, 1e-300)
+    for i in range(m):
+        d = dist[i]
+        dx, dy, dz = px[i] - c[0], py[i] - c[1], pz[i] - c[2]
+        ex, ey, ez = dx / d, dy / d, dz / d
         # v = e x u, w = u x v: the Darboux frame of (centroid, point).
         vx, vy, vz = ey * u2 - ez * u1, ez * u0 - ex * u2, ex * u1 - ey * u0
         v_len = np.sqrt(vx * vx + vy * vy + vz * vz)
-        vx, vy, vz = vx / v_len, vy / v_len, vz / v_len
-    # A point at the centroid or straight along u from it has no frame.
-    framed = (dist > 1e-12 * max(dmax, 1e-300)) & (v_len > 1e-9)
-    if not framed.all():
-        ex, ey, ez, vx, vy, vz = (a[framed] for a in (ex, ey, ez, vx, vy, vz))
-        fx, fy, fz = nx[framed], ny[framed], nz[framed]
-    else:
-        fx, fy, fz = nx, ny, nz
-    wx, wy, wz = u1 * vz - u2 * vy, u2 * vx - u0 * vz, u0 * vy - u1 * vx
-    theta = np.arctan2(wx * fx + wy * fy + wz * fz, u0 * fx + u1 * fy + u2 * fz)
-    alpha = vx * fx + vy * fy + vz * fz
-    phi = u0 * ex + u1 * ey + u2 * ez
-
-    dist_idx = _bin(dist / dmax if dmax > 0 else dist, 0.0, 1.0, N_BINS_DISTANCE)
-
-    view_dir = to_vp / vp_len if vp_len > 0 else u
-    beta = np.arccos(np.clip(nx * view_dir[0] + ny * view_dir[1] + nz * view_dir[2], -1.0, 1.0))
-
-    out = np.concatenate([
-        _distribution(_bin(theta, -np.pi, np.pi, N_BINS_ANGLE), N_BINS_ANGLE),
-        _distribution(_bin(alpha, -1.0, 1.0, N_BINS_ANGLE), N_BINS_ANGLE),
-        _distribution(_bin(phi, -1.0, 1.0, N_BINS_ANGLE), N_BINS_ANGLE),
-        _distribution(dist_idx, N_BINS_DISTANCE),
-        _distribution(_bin(beta, 0.0, np.pi, N_BINS_VIEWPOINT), N_BINS_VIEWPOINT),
-    ])
-    return out.astype(np.float32)
+        # A point at the centroid or straight along u from it has no frame.
+        if d > tiny and v_len > 1e-9:
+            vx, vy, vz = vx / v_len, vy / v_len, vz / v_len
+            fx, fy, fz = nx[i], ny[i], nz[i]
+            wx, wy, wz = u1 * vz - u2 * vy, u2 * vx - u0 * vz, u0 * vy - u1 * vx
+            theta = np.arctan2(wx * fx + wy * fy + wz * fz, u0 * fx + u1 * fy + u2 * fz)
+            alpha = vx * fx + vy * fy + vz * fz
+            phi = u0 * ex + u1 * ey + u2 * ez
+            counts[_published_bin(theta, -np.pi, np.pi, N_BINS_ANGLE)] += 1
+            counts[N_BINS_ANGLE + _published_bin(alpha, -1.0, 1.0, N_BINS_ANGLE)] += 1
+            counts[2 * N_BINS_ANGLE + _published_bin(phi, -1.0, 1.0, N_BINS_ANGLE)] += 1
+        counts[3 * N_BINS_ANGLE + _published_bin(d / dmax if dmax > 0 else d, 0.0, 1.0, N_BINS_DISTANCE)] += 1
+        cos = nx[i] * view_dir[0] + ny[i] * view_dir[1] + nz[i] * view_dir[2]
+        beta = np.arccos(min(max(cos, -1.0), 1.0))
+        counts[3 * N_BINS_ANGLE + N_BINS_DISTANCE + _published_bin(beta, 0.0, np.pi, N_BINS_VIEWPOINT)] += 1
+    return counts
 
 
 # --------------------------------------------------------------------------- PCL 1.13

@@ -1,7 +1,7 @@
 """Compile the perception core's kernels, or load them from numba's cache, before the first frame.
 
-The kernels (:mod:`services.perception.footprint_kernels`, :mod:`services.perception.segmentation_kernels`)
-are compiled by numba on their first call and kept in the source tree's ``__pycache__`` (or, where
+The kernels (:mod:`services.perception.footprint_kernels`, :mod:`services.perception.segmentation_kernels`
+and the VFH's loop in :mod:`services.perception.vfh`) are compiled by numba on their first call and kept in the source tree's ``__pycache__`` (or, where
 that is read-only, in numba's user cache, ``NUMBA_CACHE_DIR``). Compiling all of them takes some
 10-20 s of CPU on a 2-core machine; loading them from the cache a fraction of a second. Run once
 after an install (``make`` does), and by the perception service before it subscribes, so that no
@@ -24,6 +24,7 @@ def compile_kernels() -> float:
     from services.perception.creases import normals_and_creases
     from services.perception.segmentation import SegmentationConfig, grid_members
     from services.perception.table_size import table_size, thin_part_mask
+    from services.perception.vfh import compute_vfh
 
     start = time.perf_counter()
     rng = np.random.default_rng(0)
@@ -32,6 +33,7 @@ def compile_kernels() -> float:
     box = rng.uniform([0, 0, 0], [0.1, 0.06, 0.08], size=(600, 3))
     plane = np.array([0.0, 0.0, 1.0, 0.0])
     table_size(box, plane)
+    compute_vfh(box, rng.normal(size=box.shape), np.zeros(3))
     thin_part_mask(box)
     config = SegmentationConfig()
     h, w, s = 24, 32, config.stride
