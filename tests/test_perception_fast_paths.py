@@ -204,3 +204,23 @@ def test_kernel_contact_counts_are_the_per_direction_comparisons():
         got = {(int(a), int(b)): int(touching[a, b]) for a, b in zip(*np.nonzero(touching))}
         want = _contacts_in_numpy(grid, labels, 3, 0.02 ** 2)
         assert got == want and len(want) > 0
+
+
+def test_kernel_plane_inlier_counts_are_numpys_float32_ones():
+    from services.perception.segmentation_kernels import plane_inlier_counts
+
+    rng = np.random.default_rng(9)
+    x, y, z = (rng.normal(size=1000).astype(np.float32) for _ in range(3))
+    z[:600] = np.float32(0.5) + rng.normal(size=600).astype(np.float32) * np.float32(0.004)
+    normal = rng.normal(size=(200, 3))
+    normal[:20] = [0, 0, 1]
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    nf, of = normal.astype(np.float32), rng.uniform(-0.6, 0.6, 200).astype(np.float32)
+    of[:20] = np.float32(-0.5)
+    d = np.multiply(nf[:, 0:1], x)
+    d += nf[:, 1:2] * y
+    d += nf[:, 2:3] * z
+    d += of[:, None]
+    want = np.count_nonzero(np.abs(d) < np.float32(0.01), axis=1)
+    got = plane_inlier_counts(nf, of, x, y, z, np.float32(0.01))
+    assert np.array_equal(got, want) and want[:20].min() > 500

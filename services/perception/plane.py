@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.perception import segmentation_kernels
+
 
 @dataclass
 class PlaneConfig:
@@ -158,15 +160,10 @@ def _ransac_columns(x, y, z, distance: float, iterations: int, sample: int, rng:
         return None
     normal[ok] /= length[ok, None]
     offset = -(normal * a).sum(axis=1)
-    # All hypotheses against all subsample points at once: (iterations, sample) in float32.
-    x, y, z = (np.asarray(v, dtype=np.float32) for v in (x, y, z))
-    nf, of = normal.astype(np.float32), offset.astype(np.float32)
-    d = np.multiply(nf[:, 0:1], x)
-    d += nf[:, 1:2] * y
-    d += nf[:, 2:3] * z
-    d += of[:, None]
-    np.abs(d, out=d)
-    counts = np.count_nonzero(d < np.float32(distance), axis=1)
+    # All hypotheses against all subsample points, in float32 (one compiled loop).
+    x, y, z = (np.ascontiguousarray(v, dtype=np.float32) for v in (x, y, z))
+    counts = segmentation_kernels.plane_inlier_counts(np.ascontiguousarray(normal, dtype=np.float32),
+                                                      offset.astype(np.float32), x, y, z, np.float32(distance))
     counts[~ok] = -1
     best = int(np.argmax(counts))
     if counts[best] < 3:

@@ -1,4 +1,5 @@
-"""Compiled kernels of the organized segmentation's per-pixel steps (numba, ``cache=True``).
+"""Compiled kernels of the organized segmentation's per-pixel steps (numba, ``cache=True``), the
+table's RANSAC scoring (its first step) among them.
 
 Each kernel does what the numpy code it replaced did, in the same float32 arithmetic and order
 (every threshold handed in as float32, as numpy compares a float32 array with a Python float),
@@ -256,3 +257,24 @@ def contact_counts(labels, x, y, z, reach, near2, n):
                         else:
                             count[lb, la] += 1
     return count
+
+
+@numba.njit(**_JIT)
+def plane_inlier_counts(nf, of, x, y, z, distance):
+    """Inliers of each plane hypothesis, shape (k,) int64.
+
+    ``nf`` (k, 3) and ``of`` (k,) float32 the hypotheses' unit normals and offsets; ``x``, ``y``,
+    ``z`` (n,) float32 the points; ``distance`` float32. A point is an inlier when
+    ``|((a x + b y) + c z) + d| < distance`` in float32, as the numpy expression it replaced
+    computed it.
+    """
+    k = nf.shape[0]
+    counts = np.zeros(k, dtype=np.int64)
+    for h in range(k):
+        a, b, c, d = nf[h, 0], nf[h, 1], nf[h, 2], of[h]
+        total = 0
+        for i in range(len(x)):
+            if abs(a * x[i] + b * y[i] + c * z[i] + d) < distance:
+                total += 1
+        counts[h] = total
+    return counts

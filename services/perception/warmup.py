@@ -22,6 +22,7 @@ def compile_kernels() -> float:
     argument types, so the same compiled signatures); returns the seconds it took."""
     from services.perception import segmentation_kernels
     from services.perception.creases import normals_and_creases
+    from services.perception.plane import ransac_plane
     from services.perception.segmentation import SegmentationConfig, grid_members
     from services.perception.table_size import table_size, thin_part_mask
     from services.perception.vfh import compute_vfh
@@ -34,6 +35,7 @@ def compile_kernels() -> float:
     plane = np.array([0.0, 0.0, 1.0, 0.0])
     table_size(box, plane)
     compute_vfh(box, rng.normal(size=box.shape), np.zeros(3))
+    ransac_plane(box, 0.01, 10, 100, np.random.default_rng(0))
     thin_part_mask(box)
     config = SegmentationConfig()
     h, w, s = 24, 32, config.stride
