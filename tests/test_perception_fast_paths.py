@@ -224,3 +224,31 @@ def test_kernel_plane_inlier_counts_are_numpys_float32_ones():
     want = np.count_nonzero(np.abs(d) < np.float32(0.01), axis=1)
     got = plane_inlier_counts(nf, of, x, y, z, np.float32(0.01))
     assert np.array_equal(got, want) and want[:20].min() > 500
+
+
+def test_kernel_grid_components_are_ndimage_labels_of_the_pair_graph():
+    from scipy import ndimage
+
+    from services.perception.segmentation_kernels import grid_components
+
+    rng = np.random.default_rng(10)
+    most = 0
+    for _ in range(20):
+        h, w = int(rng.integers(3, 50)), int(rng.integers(3, 50))
+        grid = np.cumsum(rng.normal(size=(h, w, 3)) * 0.004, axis=1).astype(np.float32) + np.float32(1.0)
+        grid[rng.random((h, w)) < 0.03] = np.nan
+        mask = rng.random((h, w)) < 0.8
+        ranges = np.sqrt((grid * grid).sum(axis=2)).astype(np.float32)
+        limit = 0.005 + 0.01 * ranges * ranges
+        up = np.zeros((2 * h - 1, 2 * w - 1), dtype=bool)
+        up[::2, ::2] = mask
+        with np.errstate(invalid="ignore"):
+            across = ((grid[:, :-1] - grid[:, 1:]) ** 2).sum(axis=2) < limit[:, :-1] * limit[:, :-1]
+            down = ((grid[:-1] - grid[1:]) ** 2).sum(axis=2) < limit[:-1] * limit[:-1]
+        up[::2, 1::2] = mask[:, :-1] & mask[:, 1:] & across
+        up[1::2, ::2] = mask[:-1] & mask[1:] & down
+        want = ndimage.label(up)[0][::2, ::2].astype(np.int64) - 1
+        got = grid_components(grid, mask, ranges, np.float32(0.005), np.float32(0.01))
+        assert np.array_equal(got, want)
+        most = max(most, int(want.max()))
+    assert most > 5  # a test of single components could not fail

@@ -147,23 +147,12 @@ def _grid_components(grid: np.ndarray, mask: np.ndarray, ranges: np.ndarray,
     ``ranges`` (H, W) is each point's distance to the sensor. Labels are numbered in the raster
     order of each component's first pixel, -1 outside ``mask``.
 
-    The graph is drawn into an image of twice the size, pixel (r, c) at (2r, 2c) and the edge
-    between two neighbours on the pixel between them, set when the two are close enough; the
-    components of that image (scipy's ``ndimage.label``, 4-connected) are those of the graph, in
-    the same order (a component's first pixel in raster order is always one of its nodes).
+    One compiled pass (union-find over the pixel pairs, then the labels in raster order), in the
+    float32 arithmetic of ``sq_dist`` and of the limit's numpy expression.
     """
-    h, w, _ = grid.shape
-    limit = config.distance_near + config.distance_quadratic * ranges * ranges
-    up = np.zeros((2 * h - 1, 2 * w - 1), dtype=bool)
-    up[::2, ::2] = mask
-    with np.errstate(invalid="ignore"):
-        # The limit of the first pixel of each pair (left, top), as the pair list had it.
-        across = sq_dist(grid[:, :-1], grid[:, 1:]) < limit[:, :-1] * limit[:, :-1]
-        down = sq_dist(grid[:-1], grid[1:]) < limit[:-1] * limit[:-1]
-    up[::2, 1::2] = mask[:, :-1] & mask[:, 1:] & across
-    up[1::2, ::2] = mask[:-1] & mask[1:] & down
-    labels, _ = ndimage.label(up)
-    return labels[::2, ::2].astype(np.int64) - 1
+    return kernels.grid_components(np.ascontiguousarray(grid, dtype=np.float32), np.ascontiguousarray(mask),
+                                   np.ascontiguousarray(ranges, dtype=np.float32),
+                                   np.float32(config.distance_near), np.float32(config.distance_quadratic))
 
 
 def _relabel(labels: np.ndarray, keep: np.ndarray) -> np.ndarray:

@@ -278,3 +278,58 @@ def plane_inlier_counts(nf, of, x, y, z, distance):
                 total += 1
         counts[h] = total
     return counts
+
+
+@numba.njit(**_JIT)
+def grid_components(grid, mask, ranges, near, quadratic):
+    """Connected components of ``mask`` (H, W) over 4-neighbours closer than the range-dependent
+    limit ``near + quadratic * r * r`` of the first pixel of each pair (left, top), shape (H, W)
+    int64: numbered in the raster order of each component's first pixel, -1 outside ``mask``.
+
+    ``grid`` (H, W, 3) float32 the points, ``ranges`` (H, W) float32 their ranges, ``near`` and
+    ``quadratic`` float32: the float32 arithmetic of the numpy expressions it replaced.
+    """
+    h, w = mask.shape
+    parent = np.arange(h * w)
+    for r in range(h):
+        for c in range(w):
+            if not mask[r, c]:
+                continue
+            limit = near + quadratic * ranges[r, c] * ranges[r, c]
+            limit2 = limit * limit
+            i = r * w + c
+            for dr, dc in ((0, 1), (1, 0)):
+                r2, c2 = r + dr, c + dc
+                if r2 >= h or c2 >= w or not mask[r2, c2]:
+                    continue
+                gx = grid[r, c, 0] - grid[r2, c2, 0]
+                gy = grid[r, c, 1] - grid[r2, c2, 1]
+                gz = grid[r, c, 2] - grid[r2, c2, 2]
+                if gx * gx + gy * gy + gz * gz < limit2:
+                    a, b = i, r2 * w + c2
+                    while parent[a] != a:
+                        parent[a] = parent[parent[a]]
+                        a = parent[a]
+                    while parent[b] != b:
+                        parent[b] = parent[parent[b]]
+                        b = parent[b]
+                    if a != b:
+                        if a < b:
+                            parent[b] = a
+                        else:
+                            parent[a] = b
+    labels = np.full((h, w), -1, dtype=np.int64)
+    number = np.full(h * w, -1, dtype=np.int64)
+    count = 0
+    for r in range(h):
+        for c in range(w):
+            if not mask[r, c]:
+                continue
+            a = r * w + c
+            while parent[a] != a:
+                a = parent[a]
+            if number[a] < 0:
+                number[a] = count
+                count += 1
+            labels[r, c] = number[a]
+    return labels

@@ -44,6 +44,9 @@ def compile_kernels() -> float:
     grid = points.reshape(h, w, 3)[::s, ::s]
     normals, _ = normals_and_creases(grid, np.zeros(3), config)
     labels = np.where(np.isfinite(normals[..., 0]), 0, -1).astype(np.int64)
+    ranges = np.sqrt((grid * grid).sum(axis=2)).astype(np.float32)
+    segmentation_kernels.grid_components(np.ascontiguousarray(grid), labels >= 0, ranges, np.float32(0.005),
+                                         np.float32(0.01))
     grid_members(points, w, h, grid, labels, np.array([0.0, 0.0, -1.0, 0.9]), config)
     pixels = rng.integers(0, 50, size=(40, 2)).astype(np.float64)
     segmentation_kernels.nearest_pixels(pixels, np.arange(20), pixels[20:], pixels[20:].min(axis=0),
