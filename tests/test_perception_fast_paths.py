@@ -252,3 +252,38 @@ def test_kernel_grid_components_are_ndimage_labels_of_the_pair_graph():
         assert np.array_equal(got, want)
         most = max(most, int(want.max()))
     assert most > 5  # a test of single components could not fail
+
+
+def _histogram_in_numpy(rgb):
+    """The colour histogram as numpy computed it, from rgb_to_hsv's arrays."""
+    from services.perception.color import MIN_CHROMA, MIN_SATURATION, N_BINS, N_GREY, N_HUE, N_SAT
+
+    h, s, v = rgb_to_hsv(rgb)
+    chromatic = (s >= MIN_SATURATION) & (v * s >= MIN_CHROMA)
+    hc, sc = h[chromatic], s[chromatic]
+    t = hc / (360.0 / N_HUE)
+    h_low = np.floor(t)
+    h_up = t - h_low
+    h_low = h_low.astype(np.int64) % N_HUE
+    h_high = (h_low + 1) % N_HUE
+    sat = np.clip(((sc - MIN_SATURATION) / (1.0 - MIN_SATURATION) * N_SAT).astype(np.int64), 0, N_SAT - 1)
+    g = np.clip(v[~chromatic] * N_GREY - 0.5, 0.0, N_GREY - 1)
+    g_low = np.minimum(g.astype(np.int64), N_GREY - 2)
+    g_up = g - g_low
+    grey0 = N_HUE * N_SAT
+    index = np.concatenate([h_low * N_SAT + sat, h_high * N_SAT + sat, grey0 + g_low, grey0 + g_low + 1])
+    weight = np.concatenate([1.0 - h_up, h_up, 1.0 - g_up, g_up])
+    hist = np.bincount(index, weights=weight, minlength=N_BINS).astype(np.float32)
+    return hist / hist.sum()
+
+
+def test_compiled_colour_histogram_is_numpys_for_every_colour():
+    from services.perception.color import color_histogram
+
+    every = np.stack(np.meshgrid(*[np.arange(0, 256, 3)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(np.uint8)
+    assert np.array_equal(color_histogram(every), _histogram_in_numpy(every))
+    rng = np.random.default_rng(11)
+    for _ in range(50):
+        rgb = rng.integers(0, 256, size=(int(rng.integers(1, 3000)), 3)).astype(np.uint8)
+        rgb[: len(rgb) // 3] = rgb[: len(rgb) // 3, :1]  # greys
+        assert np.array_equal(color_histogram(rgb), _histogram_in_numpy(rgb))

@@ -52,6 +52,7 @@ The histogram sums to 1 (all zeros for an object without colour).
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 N_HUE = 12
@@ -114,25 +115,81 @@ def color_histogram(rgb: np.ndarray) -> np.ndarray:
     """
     if len(rgb) == 0:
         return np.zeros(N_BINS, dtype=np.float32)
-    h, s, v = rgb_to_hsv(rgb)
-    chromatic = (s >= MIN_SATURATION) & (v * s >= MIN_CHROMA)
-    hc, sc = h[chromatic], s[chromatic]
-    # Hue position between the sector centres (sector k centred on k * 30 degrees).
-    t = hc / (360.0 / N_HUE)
-    h_low = np.floor(t)
-    h_up = t - h_low
-    h_low = h_low.astype(np.int64) % N_HUE
-    h_high = (h_low + 1) % N_HUE
-    sat = np.clip(((sc - MIN_SATURATION) / (1.0 - MIN_SATURATION) * N_SAT).astype(np.int64), 0, N_SAT - 1)
-    # Brightness position between the grey bin centres: 0 at black's, N_GREY - 1 at white's.
-    g = np.clip(v[~chromatic] * N_GREY - 0.5, 0.0, N_GREY - 1)
-    g_low = np.minimum(g.astype(np.int64), N_GREY - 2)
-    g_up = g - g_low
-    grey0 = N_HUE * N_SAT
-    index = np.concatenate([h_low * N_SAT + sat, h_high * N_SAT + sat, grey0 + g_low, grey0 + g_low + 1])
-    weight = np.concatenate([1.0 - h_up, h_up, 1.0 - g_up, g_up])
-    hist = np.bincount(index, weights=weight, minlength=N_BINS).astype(np.float32)
+    hist = _histogram_weights(np.ascontiguousarray(rgb, dtype=np.uint8)).astype(np.float32)
     return hist / hist.sum()
+
+
+_F = np.float32
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _hsv(red, green, blue):
+    """:func:`rgb_to_hsv` of one uint8 colour, the same float32 arithmetic (numpy's remainder:
+    ``fmod``, then the divisor added to a negative result)."""
+    r, g, b = _F(red) / _F(255.0), _F(green) / _F(255.0), _F(blue) / _F(255.0)
+    v = max(max(r, g), b)
+    spread = v - min(min(r, g), b)
+    s = spread / max(v, _F(1e-12)) if v > 0 else _F(0.0)
+    safe = max(spread, _F(1e-12))
+    if v == r:
+        h = np.fmod((g - b) / safe, _F(6.0))
+        if h < 0:
+            h += _F(6.0)
+        elif h == 0:
+            h = _F(0.0)
+    elif v == g:
+        h = (b - r) / safe + _F(2.0)
+    else:
+        h = (r - g) / safe + _F(4.0)
+    h = h * _F(60.0)
+    if not spread > 0:
+        h = _F(0.0)
+    return h, s, v
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _histogram_weights(rgb):
+    """The histogram's weights per bin (N_BINS,) float64 before normalization, summed in the
+    order ``np.bincount`` summed the four weight arrays it replaced: every chromatic pixel's lower
+    hue share, their upper shares, every grey pixel's lower brightness share, their upper ones."""
+    n = rgb.shape[0]
+    hist = np.zeros(N_BINS)
+    h_low = np.empty(n, dtype=np.int64)
+    sat = np.empty(n, dtype=np.int64)
+    h_up = np.empty(n, dtype=np.float32)
+    g_low = np.empty(n, dtype=np.int64)
+    g_up = np.empty(n)
+    chromatic = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        h, s, v = _hsv(rgb[i, 0], rgb[i, 1], rgb[i, 2])
+        chromatic[i] = s >= _F(MIN_SATURATION) and v * s >= _F(MIN_CHROMA)
+        if chromatic[i]:
+            # Hue position between the sector centres (sector k centred on k * 30 degrees).
+            t = h / _F(360.0 / N_HUE)
+            low = np.floor(t)
+            h_up[i] = t - low
+            h_low[i] = int(low) % N_HUE
+            k = int((s - _F(MIN_SATURATION)) / _F(1.0 - MIN_SATURATION) * _F(N_SAT))
+            sat[i] = min(max(k, 0), N_SAT - 1)
+        else:
+            # Brightness position between the grey bin centres: 0 at black's, N_GREY - 1 at white's.
+            g = min(max(v * _F(N_GREY) - _F(0.5), _F(0.0)), _F(N_GREY - 1))
+            g_low[i] = min(int(g), N_GREY - 2)
+            g_up[i] = np.float64(g) - np.float64(g_low[i])
+    for i in range(n):
+        if chromatic[i]:
+            hist[h_low[i] * N_SAT + sat[i]] += np.float64(_F(1.0) - h_up[i])
+    for i in range(n):
+        if chromatic[i]:
+            hist[((h_low[i] + 1) % N_HUE) * N_SAT + sat[i]] += np.float64(h_up[i])
+    grey0 = N_HUE * N_SAT
+    for i in range(n):
+        if not chromatic[i]:
+            hist[grey0 + g_low[i]] += 1.0 - g_up[i]
+    for i in range(n):
+        if not chromatic[i]:
+            hist[grey0 + g_low[i] + 1] += g_up[i]
+    return hist
 
 
 def label_histograms(bins: np.ndarray, labels: np.ndarray, n_labels: int, n_bins: int = N_BINS) -> np.ndarray:

@@ -1,7 +1,7 @@
 """Compile the perception core's kernels, or load them from numba's cache, before the first frame.
 
 The kernels (:mod:`services.perception.footprint_kernels`, :mod:`services.perception.segmentation_kernels`
-and the VFH's loop in :mod:`services.perception.vfh`) are compiled by numba on their first call and kept in the source tree's ``__pycache__`` (or, where
+and the loops of :mod:`services.perception.vfh` and :mod:`services.perception.color`) are compiled by numba on their first call and kept in the source tree's ``__pycache__`` (or, where
 that is read-only, in numba's user cache, ``NUMBA_CACHE_DIR``). Compiling all of them takes some
 10-20 s of CPU on a 2-core machine; loading them from the cache a fraction of a second. Run once
 after an install (``make`` does), and by the perception service before it subscribes, so that no
@@ -21,6 +21,7 @@ def compile_kernels() -> float:
     """Call every kernel once, through the functions the pipeline calls them with (the same
     argument types, so the same compiled signatures); returns the seconds it took."""
     from services.perception import segmentation_kernels
+    from services.perception.color import color_histogram
     from services.perception.creases import normals_and_creases
     from services.perception.plane import ransac_plane
     from services.perception.segmentation import SegmentationConfig, grid_members
@@ -36,6 +37,7 @@ def compile_kernels() -> float:
     table_size(box, plane)
     compute_vfh(box, rng.normal(size=box.shape), np.zeros(3))
     ransac_plane(box, 0.01, 10, 100, np.random.default_rng(0))
+    color_histogram(rng.integers(0, 256, size=(100, 3)).astype(np.uint8))
     thin_part_mask(box)
     config = SegmentationConfig()
     h, w, s = 24, 32, config.stride
