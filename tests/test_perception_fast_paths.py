@@ -287,3 +287,49 @@ def test_compiled_colour_histogram_is_numpys_for_every_colour():
         rgb = rng.integers(0, 256, size=(int(rng.integers(1, 3000)), 3)).astype(np.uint8)
         rgb[: len(rgb) // 3] = rgb[: len(rgb) // 3, :1]  # greys
         assert np.array_equal(color_histogram(rgb), _histogram_in_numpy(rgb))
+
+
+def _rectangle_with_qhull(xy):
+    """The minimum-area rectangle's sides as they were computed with scipy's Qhull."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    from services.perception.table_size import ORIENTATION_STEP
+
+    try:
+        hull = xy[ConvexHull(xy).vertices]
+    except (QhullError, ValueError):
+        centred = xy - xy.mean(axis=0)
+        along = centred @ np.linalg.svd(centred, full_matrices=False)[2][0]
+        return np.array([float(np.ptp(along)), 0.0])
+    edges = np.roll(hull, -1, axis=0) - hull
+    angle = np.arctan2(edges[:, 1], edges[:, 0]) % (np.pi / 2)
+    angle = np.unique(np.round(angle / ORIENTATION_STEP)) * ORIENTATION_STEP
+    c, s = np.cos(angle), np.sin(angle)
+    u, v = hull @ np.stack([c, s]), hull @ np.stack([-s, c])
+    w, l = np.ptp(u, axis=0), np.ptp(v, axis=0)
+    k = int(np.argmin(w * l))
+    return np.array([max(w[k], l[k]), min(w[k], l[k])])
+
+
+def test_kernel_hull_is_qhulls_and_the_rectangle_the_same():
+    from scipy.spatial import ConvexHull
+
+    from services.perception.footprint_kernels import hull_orientations
+    from services.perception.table_size import ORIENTATION_STEP, min_area_rectangle
+
+    rng = np.random.default_rng(12)
+    for t in range(300):
+        xy = rng.normal(size=(int(rng.integers(3, 600)), 2)) * rng.uniform(0.01, 0.3, 2)
+        if t % 3:
+            # Points in general position: the same vertices, counter-clockwise as Qhull's.
+            vertices, _ = hull_orientations(xy[:, 0].copy(), xy[:, 1].copy(), ORIENTATION_STEP)
+            hull = ConvexHull(xy).vertices
+            start = int(np.flatnonzero(hull == vertices[0])[0])
+            assert np.array_equal(np.roll(hull, -start), vertices)
+        else:
+            # On a centimetre grid (duplicates, runs that are collinear but for rounding, which
+            # Qhull merges and the chain may keep), the same rectangle all the same.
+            xy = np.round(xy, 2)
+        assert np.array_equal(min_area_rectangle(xy), _rectangle_with_qhull(xy))
+    line = np.stack([np.linspace(0, 0.1, 50), np.linspace(0, 0.05, 50)], axis=1)
+    assert np.array_equal(min_area_rectangle(line), _rectangle_with_qhull(line))

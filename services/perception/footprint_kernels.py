@@ -455,3 +455,52 @@ def outside_octagon(x, y):
                 break
         keep[i] = not inside
     return keep
+
+
+@numba.njit(**_JIT)
+def hull_orientations(x, y, step):
+    """The convex hull of the 2-D points ``x``, ``y`` (n,) float64 and the orientations its edges
+    give a bounding rectangle.
+
+    The hull (Andrew's monotone chain) is counter-clockwise, without collinear points, as Qhull
+    gives it in 2-D (from another first vertex: the same edges). An edge's orientation is its
+    angle modulo 90 degrees, pooled to multiples of ``step`` radians (``np.round``, half to
+    even); the orientations come sorted and unique (``np.unique``'s). Returns the hull's vertex
+    indices (h,) and the orientations (a,); fewer than 3 vertices when the points are collinear.
+    """
+    n = len(x)
+    order = np.argsort(y, kind="mergesort")
+    order = order[np.argsort(x[order], kind="mergesort")]
+    chain = np.empty(2 * n + 1, dtype=np.int64)
+    k = 0
+    for t in range(n):  # the lower hull, left to right
+        i = order[t]
+        while k >= 2 and (x[chain[k - 1]] - x[chain[k - 2]]) * (y[i] - y[chain[k - 2]]) \
+                - (y[chain[k - 1]] - y[chain[k - 2]]) * (x[i] - x[chain[k - 2]]) <= 0:
+            k -= 1
+        chain[k] = i
+        k += 1
+    lower = k + 1
+    for t in range(n - 2, -1, -1):  # the upper hull, right to left
+        i = order[t]
+        while k >= lower and (x[chain[k - 1]] - x[chain[k - 2]]) * (y[i] - y[chain[k - 2]]) \
+                - (y[chain[k - 1]] - y[chain[k - 2]]) * (x[i] - x[chain[k - 2]]) <= 0:
+            k -= 1
+        chain[k] = i
+        k += 1
+    hull = chain[:max(k - 1, 1)].copy()  # the last vertex is the first again
+    m = len(hull)
+    if m < 3:
+        return hull, np.empty(0)
+    steps = np.empty(m)
+    for t in range(m):
+        a, b = hull[t], hull[(t + 1) % m]
+        angle = np.arctan2(y[b] - y[a], x[b] - x[a]) % (np.pi / 2)
+        steps[t] = np.round(angle / step)
+    steps = np.sort(steps)
+    unique = 1
+    for t in range(1, m):
+        if steps[t] != steps[unique - 1]:
+            steps[unique] = steps[t]
+            unique += 1
+    return hull, steps[:unique] * step

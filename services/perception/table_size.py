@@ -9,9 +9,9 @@ The table plane gives the vertical; in it:
   segmentation, and the top is what the camera sees best from above);
 * the two **horizontal sides** are those of the minimum-area rectangle around the object's
   points projected onto the table, longest first. The rectangle has a side on an edge of the
-  convex hull (Freeman & Shapira 1975), so the hull's edges (scipy's Qhull) are the only candidate
-  orientations (pooled in quarter-degree steps). Only what the camera sees is measured: the side of an object turned face-on may
-  come out shorter than it is (its top face seen at a grazing angle), the long side and the height
+  convex hull (Freeman & Shapira 1975), so the hull's edges (Andrew's monotone chain, compiled)
+  are the only candidate orientations (pooled in quarter-degree steps). Only what the camera sees
+  is measured: the side of an object turned face-on may come out shorter than it is (its top face seen at a grazing angle), the long side and the height
   are the reliable ones.
 
 **Thin parts** — a mug's handle, a strap, a cable — do not count in the two horizontal sides: a
@@ -39,7 +39,6 @@ side, on the outline of the body it continues.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
 from services.perception import footprint_kernels as kernels
 
@@ -102,21 +101,22 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def min_area_rectangle(xy: np.ndarray) -> np.ndarray:
     """Sides (long, short) of the minimum-area rectangle around 2-D points ``xy`` (n, 2), metres."""
-    try:
-        outer = xy[_outside_octagon(xy)]
-        hull = outer[ConvexHull(outer).vertices]
-    except (QhullError, ValueError):
+    xy = np.asarray(xy, dtype=np.float64)
+    outer = xy[_outside_octagon(xy)] if len(xy) else xy
+    # The hull (counter-clockwise, no collinear points) and its edges' orientations, compiled
+    # (:func:`footprint_kernels.hull_orientations`). A rectangle's orientation repeats every 90
+    # degrees; the hull of a noisy, dense object has hundreds of edges, so their directions are
+    # pooled in steps of ORIENTATION_STEP (a side error below 0.2 %) to keep the search linear in
+    # the hull size.
+    vertices, angle = kernels.hull_orientations(np.ascontiguousarray(outer[:, 0]), np.ascontiguousarray(outer[:, 1]),
+                                                ORIENTATION_STEP) if len(outer) >= 3 else (np.zeros(0, np.int64), None)
+    if len(vertices) < 3:
         # Collinear or too few points: the extent along the principal axis, no width.
         centred = xy - xy.mean(axis=0)
         axis = np.linalg.svd(centred, full_matrices=False)[2][0] if len(xy) > 1 else np.array([1.0, 0.0])
         along = centred @ axis
         return np.array([float(np.ptp(along)) if len(xy) else 0.0, 0.0])
-    edges = np.roll(hull, -1, axis=0) - hull
-    # A rectangle's orientation repeats every 90 degrees; the hull of a noisy, dense object has
-    # hundreds of edges, so their directions are pooled in steps of ORIENTATION_STEP (a side
-    # error below 0.2 %) to keep the search linear in the hull size.
-    angle = np.arctan2(edges[:, 1], edges[:, 0]) % (np.pi / 2)
-    angle = np.unique(np.round(angle / ORIENTATION_STEP)) * ORIENTATION_STEP
+    hull = outer[vertices]
     c, s = np.cos(angle), np.sin(angle)
     u = hull @ np.stack([c, s])       # (hull vertices, orientations)
     v = hull @ np.stack([-s, c])
