@@ -95,17 +95,27 @@ def _uniform_line(line, size, out):
 @numba.njit(**_JIT)
 def uniform_filter(image, size):
     """``scipy.ndimage.uniform_filter(image, size, mode="constant")`` of a float32 (H, W) image:
-    the columns first, then the rows, the pass between them stored as float32."""
+    the columns first, then the rows, the pass between them stored as float32. The column pass
+    runs along the rows with one running sum per column (each column's sums in the order of its
+    own line, read contiguously)."""
     h, w = image.shape
+    before = size // 2
     between = np.empty((h, w), dtype=np.float32)
-    column = np.empty(h, dtype=np.float32)
-    out_column = np.empty(h, dtype=np.float32)
+    tmp = np.zeros(w)
+    for k in range(size):
+        at = k - before
+        if 0 <= at < h:
+            for c in range(w):
+                tmp[c] += image[at, c]
     for c in range(w):
-        for r in range(h):
-            column[r] = image[r, c]
-        _uniform_line(column, size, out_column)
-        for r in range(h):
-            between[r, c] = out_column[r]
+        between[0, c] = tmp[c] / size
+    for i in range(1, h):
+        enter, leave = i - 1 + size - before, i - 1 - before
+        for c in range(w):
+            v_enter = np.float64(image[enter, c]) if 0 <= enter < h else 0.0
+            v_leave = np.float64(image[leave, c]) if 0 <= leave < h else 0.0
+            tmp[c] += v_enter - v_leave
+            between[i, c] = tmp[c] / size
     out = np.empty((h, w), dtype=np.float32)
     for r in range(h):
         _uniform_line(between[r], size, out[r])
