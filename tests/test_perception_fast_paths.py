@@ -333,3 +333,15 @@ def test_kernel_hull_is_qhulls_and_the_rectangle_the_same():
         assert np.array_equal(min_area_rectangle(xy), _rectangle_with_qhull(xy))
     line = np.stack([np.linspace(0, 0.1, 50), np.linspace(0, 0.05, 50)], axis=1)
     assert np.array_equal(min_area_rectangle(line), _rectangle_with_qhull(line))
+
+
+def test_kernel_plane_inliers_are_numpys_float32_ones():
+    from services.perception.segmentation_kernels import plane_inliers
+
+    rng = np.random.default_rng(13)
+    x, y = (rng.normal(size=5000).astype(np.float32) for _ in range(2))
+    z = (np.float32(0.7) + rng.normal(size=5000) * 0.01).astype(np.float32)
+    plane = np.array([0.01, -0.02, 1.0, -0.7], dtype=np.float32)
+    want = np.abs(x * plane[0] + y * plane[1] + z * plane[2] + plane[3]) < np.float32(0.01)
+    got = plane_inliers(x, y, z, plane, np.float32(0.01))
+    assert np.array_equal(got, want) and 0 < want.sum() < 5000

@@ -121,11 +121,6 @@ def _columns(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return cols[0], cols[1], cols[2]
 
 
-def _column_distance(x, y, z, plane) -> np.ndarray:
-    a, b, c, d = (np.float32(v) for v in plane)
-    return x * a + y * b + z * c + d
-
-
 def ransac_plane(points: np.ndarray, distance: float, iterations: int, sample: int,
                  rng: np.random.Generator) -> np.ndarray | None:
     """RANSAC plane hypothesis on a random subsample of ``points`` [N,3]; None if too few.
@@ -204,13 +199,13 @@ class PlaneTracker:
         ``columns`` are the points' x, y, z (:func:`_columns`).
         """
         cfg = self.config
+        distance = np.float32(cfg.distance)
         for _ in range(rounds):
-            inliers = np.abs(_column_distance(*columns, plane)) < cfg.distance
+            inliers = segmentation_kernels.plane_inliers(*columns, plane.astype(np.float32), distance)
             if np.count_nonzero(inliers) < cfg.min_points:
                 return None, None
             plane = _orient(_fit_plane_columns(*(c[inliers] for c in columns)), viewpoint)
-        inliers = np.abs(_column_distance(*columns, plane)) < cfg.distance
-        return plane, inliers
+        return plane, segmentation_kernels.plane_inliers(*columns, plane.astype(np.float32), distance)
 
     def update(self, points: np.ndarray, viewpoint=(0.0, 0.0, 0.0)):
         """Find the table in one frame.

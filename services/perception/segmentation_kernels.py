@@ -343,3 +343,14 @@ def grid_components(grid, mask, ranges, near, quadratic):
                 count += 1
             labels[r, c] = number[a]
     return labels
+
+
+@numba.njit(**_JIT)
+def plane_inliers(x, y, z, plane, distance):
+    """Which points (n,) are within ``distance`` of ``plane`` (4,), both float32: ``|((a x + b y)
+    + c z) + d| < distance`` in float32, as the numpy expression it replaced."""
+    a, b, c, d = plane[0], plane[1], plane[2], plane[3]
+    inside = np.empty(len(x), dtype=np.bool_)
+    for i in range(len(x)):
+        inside[i] = abs(a * x[i] + b * y[i] + c * z[i] + d) < distance
+    return inside

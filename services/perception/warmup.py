@@ -23,7 +23,7 @@ def compile_kernels() -> float:
     from services.perception import segmentation_kernels
     from services.perception.color import color_histogram
     from services.perception.creases import normals_and_creases
-    from services.perception.plane import ransac_plane
+    from services.perception.plane import PlaneTracker
     from services.perception.segmentation import SegmentationConfig, grid_members
     from services.perception.table_size import table_size, thin_part_mask
     from services.perception.vfh import compute_vfh
@@ -36,7 +36,8 @@ def compile_kernels() -> float:
     plane = np.array([0.0, 0.0, 1.0, 0.0])
     table_size(box, plane)
     compute_vfh(box, rng.normal(size=box.shape), np.zeros(3))
-    ransac_plane(box, 0.01, 10, 100, np.random.default_rng(0))
+    table = np.concatenate([rng.uniform(-0.5, 0.5, size=(3000, 2)), np.full((3000, 1), 0.8)], axis=1)
+    PlaneTracker().update(table, np.zeros(3))  # the RANSAC's scoring and the refits' inliers
     color_histogram(rng.integers(0, 256, size=(100, 3)).astype(np.uint8))
     thin_part_mask(box)
     config = SegmentationConfig()
