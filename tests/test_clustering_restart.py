@@ -243,3 +243,43 @@ def test_batches_are_logged_as_batches_and_replayed_as_batches(sits, tmp_path):
     eng4, state4 = engine(), ClusteringState(d, checkpoint_every=CHECKPOINT)
     assert state4.load(eng4) == sum(len(b) for b in batches[:k + 2])
     assert [output(r) for r in state4.unpublished] == reference[k + 1]
+
+
+@pytest.mark.parametrize("before", [False, True])
+def test_the_log_is_fsynced_before_the_ids_and_snapshots_that_cover_it(sits, tmp_path, monkeypatch, before):
+    """By default the worker only writes the log (a kill -9 loses nothing: the page cache keeps it)
+    and the writer thread fsyncs it, before any ids.npz or engine.pickle handed over after it, so
+    neither reaches the disk ahead of the situations it covers; ``fsync_before_clustering``: the
+    caller fsyncs it in ``append_many``."""
+    import os
+    import threading
+
+    calls = []
+    real = os.fsync
+
+    def fsync(fd):
+        calls.append((os.path.basename(os.readlink(f"/proc/self/fd/{fd}")), threading.current_thread().name))
+        real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    eng, state = engine(), ClusteringState(tmp_path, checkpoint_every=2, fsync_before_clustering=before)
+    for s in sits[:6]:
+        arrays = eng.prepare(*s)
+        state.append(s[0], *arrays)
+        caller = [c for c in calls if c[1] == threading.current_thread().name]
+        assert caller == ([("situations.log", threading.current_thread().name)] if before else [])
+        calls[:] = [c for c in calls if c not in caller]
+        eng.commit(s[0], *arrays)
+        state.save(eng)
+    state.flush()
+    names = [c[0] for c in calls]
+    assert all(thread == "clustering-state-writer" for _, thread in calls)
+    assert {"ids.npz.tmp", "engine.pickle.tmp"} <= set(names)
+    if not before:
+        assert names[0] == "situations.log"
+        for i, name in enumerate(names):  # every file write after an fsync of the log taken with it
+            if name.endswith(".tmp"):
+                assert "situations.log" in names[:i]
+    state.close()
+    eng2 = engine()
+    assert ClusteringState(tmp_path).load(eng2) == 6 and state_of(eng2) == state_of(eng)

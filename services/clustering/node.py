@@ -43,7 +43,7 @@ from .state import ClusteringState
 _STOP = object()
 # Seconds the worker listens, after a stretch of work, before a half whose wait ran out goes alone.
 LISTEN_GRACE = 0.2
-# Queued messages the worker takes at once (their situations logged with one fsync).
+# Queued messages the worker takes at once (their situations logged with one write).
 MAX_BATCH = 256
 # Stored percepts per modality below which every situation is a full refit in the service (the
 # paper's procedure), refits beside the worker from there on. It keeps a robot's first scenario
@@ -80,12 +80,15 @@ class ClusteringNode:
     max_batch : int
         Situations that queued up while the worker was busy are clustered together, this many
         at most in one run (:meth:`ClusteringEngine.commit_many`); 1 clusters each on its own.
+    fsync_before_clustering : bool
+        The worker fsyncs the situations log before it clusters (:class:`ClusteringState`); by
+        default the state's writer thread does.
     """
 
     def __init__(self, session: zenoh.Session, keys: Keys, log: logging.Logger, state_dir=None,
                  wait: float = 5.0, configs=None, repeat_percepts: bool = False,
                  max_pending_bytes: int = 64 * 1024 * 1024, namespaces: fleet.Namespaces | None = None,
-                 max_batch: int = 16):
+                 max_batch: int = 16, fsync_before_clustering: bool = False):
         self.log = log
         self.max_batch = max(1, int(max_batch))
         self._runs = 0
@@ -95,7 +98,8 @@ class ClusteringNode:
         # The ObjectFeatures indices of the situations whose objects are not numbered 0, 1, ...
         # (the engine numbers them by position); lost on a restart, when positions are published.
         self._indices: dict[str, list[int]] = {}
-        self.state = ClusteringState(state_dir) if state_dir else None
+        self.state = (ClusteringState(state_dir, fsync_before_clustering=fsync_before_clustering)
+                      if state_dir else None)
         if self.state is not None:
             n = self.state.load(self.engine)
             if n:
@@ -167,7 +171,7 @@ class ClusteringNode:
                 if item is not None:
                     self._receive(*item)
                     # What queued up meanwhile is taken too, so that its situations are logged
-                    # with one fsync (each is still clustered on its own, in order).
+                    # with one write and fsync (each is still clustered on its own, in order).
                     for _ in range(MAX_BATCH):
                         try:
                             more = self._queue.get_nowait()
@@ -236,7 +240,7 @@ class ClusteringNode:
 
     def _cluster(self, ready: list) -> None:
         """Cluster the situations that are ready, in order, up to ``max_batch`` in one run (the
-        situations that queued up while the worker was busy), each batch logged with one fsync."""
+        situations that queued up while the worker was busy), each batch logged with one write."""
         batch = []
         for situation, pending in ready:
             if not pending.complete:
@@ -338,6 +342,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-batch", type=int, default=16, metavar="N",
                         help="situations that queued up while the worker was busy are clustered together, "
                              "at most N in one run (1: each on its own, as the paper re-clusters after each)")
+    parser.add_argument("--fsync-before-clustering", action="store_true",
+                        help="fsync each situation's log record before clustering it, so that a power cut "
+                             "loses no situation whose result went out (by default the state's writer thread "
+                             "fsyncs it, before the IDs and snapshots that cover it: a slow fsync then holds "
+                             "up no situation, and a killed process loses nothing either way)")
     parser.add_argument("--repeat-percepts", action="store_true",
                         help="answer a repeat of a clustered situation by publishing its current percepts "
                              "again (lets a restarted grounding catch up; the deployments turn it on)")
@@ -376,4 +385,5 @@ def start(session: zenoh.Session, keys: Keys, args: argparse.Namespace, log: log
                           configs=service_configs(getattr(args, "full_below", None), **overrides),
                           repeat_percepts=getattr(args, "repeat_percepts", False),
                           max_pending_bytes=int(getattr(args, "max_pending_mb", 64.0) * 2**20),
-                          namespaces=fleet.from_args(args), max_batch=getattr(args, "max_batch", 16))
+                          namespaces=fleet.from_args(args), max_batch=getattr(args, "max_batch", 16),
+                          fsync_before_clustering=getattr(args, "fsync_before_clustering", False))

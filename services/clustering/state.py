@@ -4,8 +4,16 @@ Four files in the state directory:
 
 * ``situations.log`` — append-only, one msgpack record per clustered
   situation (its name, the raw shape/colour histograms of its objects and its
-  action vector), flushed and fsynced before the situation is clustered. It
-  is the percept store: replaying it rebuilds every modality.
+  action vector), written to the file (the OS's page cache: a killed process
+  loses none of it) before the situation is clustered, and fsynced by the
+  writer thread, before any ``ids.npz`` or ``engine.pickle`` that covers it is
+  written. It is the percept store: replaying it rebuilds every modality. A
+  power cut may lose the records of the last fsync still under way, whose
+  results went out (the restart then does not know those situations, and an
+  ID they were given may be handed out again); ``fsync_before_clustering``
+  makes the worker fsync each record before it clusters the situation, as it
+  did before: an fsync of this machine's disk takes 0.6 ms median and 50-270
+  ms at times, which every situation queued behind it waited for.
 * ``published`` — 40 bytes overwritten in place after each run's result went
   out: the number of situations published, the revision and the next fresh ID
   per modality. O(1) per run, and not fsynced: it survives a killed process
@@ -103,6 +111,9 @@ class ClusteringState:
         on restart; each run with a refit writes one anyway).
     ids_interval : float
         Seconds between two hand-overs of ``ids.npz`` between snapshots (0: after every run).
+    fsync_before_clustering : bool
+        The worker fsyncs each batch's log records before they are clustered (a power cut then
+        loses no situation whose result went out); False: the writer thread does (module doc).
 
     Attributes
     ----------
@@ -111,8 +122,10 @@ class ClusteringState:
         not been saved (so not published) before the stop; publish them.
     """
 
-    def __init__(self, directory, checkpoint_every: int = 100, ids_interval: float = 0.5):
+    def __init__(self, directory, checkpoint_every: int = 100, ids_interval: float = 0.5,
+                 fsync_before_clustering: bool = False):
         self.dir = Path(directory)
+        self.fsync_before_clustering = bool(fsync_before_clustering)
         self.ids_interval = float(ids_interval)
         self._ids_at = -np.inf  # when the IDs were last handed to the writer (time.monotonic)
         self._ids_held = None  # the engine whose newest IDs were held back
@@ -132,7 +145,8 @@ class ClusteringState:
 
     def append_many(self, situations: list) -> None:
         """Log ``[(situation, (shapes, colors, action)), ...]``, to be clustered together
-        (:meth:`ClusteringEngine.commit_many`), with one flush and fsync."""
+        (:meth:`ClusteringEngine.commit_many`): written with one flush, fsynced once (by the writer
+        thread, or here with ``fsync_before_clustering``)."""
         if self._log is None:
             self._log = open(self.dir / LOG_NAME, "ab")
         for i, (situation, (shapes, colors, action)) in enumerate(situations):
@@ -142,7 +156,13 @@ class ClusteringState:
                 rec["batch"] = len(situations)  # clustered together: the replay does the same
             self._log.write(msgpack.packb(rec, use_bin_type=True))
         self._log.flush()
-        os.fsync(self._log.fileno())
+        if self.fsync_before_clustering:
+            os.fsync(self._log.fileno())
+        else:
+            # The disk's slowest fsyncs (50-270 ms on this machine, 0.6 ms median) held up every
+            # situation queued behind them; the writer fsyncs it before the IDs and snapshots that
+            # cover these situations, so those never reach the disk ahead of the log.
+            self._writer.sync(self._log.fileno())
 
     def save(self, engine: ClusteringEngine) -> None:
         """After each run, once its result went out: record it as published, hand the IDs to the
@@ -190,7 +210,8 @@ class ClusteringState:
             self._writer.flush()
 
     def flush(self) -> None:
-        """Return once every snapshot taken so far, and the newest IDs, are on disk."""
+        """Return once every logged situation, every snapshot taken so far and the newest IDs are
+        on disk."""
         self.idle()
         self._writer.flush()
 
