@@ -344,7 +344,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "at most N in one run (1: each on its own, as the paper re-clusters after each)")
     parser.add_argument("--fsync-before-clustering", action="store_true",
                         help="fsync each situation's log record before clustering it, so that a power cut "
-                             "loses no situation whose result went out (by default the state's writer thread "
+                             "loses no situation whose result went out (without it the state's writer thread "
                              "fsyncs it, before the IDs and snapshots that cover it: a slow fsync then holds "
                              "up no situation, and a killed process loses nothing either way)")
     parser.add_argument("--repeat-percepts", action="store_true",
