@@ -20,7 +20,6 @@ from scipy.sparse.csgraph import connected_components
 
 from services.perception import segmentation_kernels as kernels
 from services.perception.color import MERGE_BINS, MERGE_HUES, color_bins, histogram_intersection, label_histograms
-from services.perception.creases import row_dot
 from services.perception.radix import stable_order
 
 if TYPE_CHECKING:

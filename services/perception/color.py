@@ -52,8 +52,9 @@ The histogram sums to 1 (all zeros for an object without colour).
 
 from __future__ import annotations
 
-import numba
 import numpy as np
+
+from services.perception.compiled import kernel
 
 N_HUE = 12
 N_SAT = 3
@@ -122,7 +123,7 @@ def color_histogram(rgb: np.ndarray) -> np.ndarray:
 _F = np.float32
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel
 def _hsv(red, green, blue):
     """:func:`rgb_to_hsv` of one uint8 colour, the same float32 arithmetic (numpy's remainder:
     ``fmod``, then the divisor added to a negative result)."""
@@ -147,7 +148,7 @@ def _hsv(red, green, blue):
     return h, s, v
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel
 def _histogram_weights(rgb):
     """The histogram's weights per bin (N_BINS,) float64 before normalization, summed in the
     order ``np.bincount`` summed the four weight arrays it replaced: every chromatic pixel's lower

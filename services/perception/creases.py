@@ -76,7 +76,7 @@ def normals_and_creases(grid: np.ndarray, viewpoint, config: SegmentationConfig)
         :func:`planar`).
     boundary : ndarray of bool, shape (H, W)
     """
-    normals, _, boundary = kernels.normals_and_creases(
+    normals, boundary = kernels.normals_and_creases(
         np.ascontiguousarray(grid, dtype=np.float32), np.asarray(viewpoint, dtype=np.float32).reshape(3),
         int(config.smoothing), int(config.normal_step), int(config.offset),
         float(np.cos(np.deg2rad(config.concave_angle_deg))), np.float32(2 * config.step))

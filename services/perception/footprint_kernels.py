@@ -23,17 +23,17 @@ form rather than an SVD: the last bits of a linearity or an angle can move, so a
 a threshold could fall the other way (none did on the 45 mOSD learn scenes and the simulated
 scenario: ``benchmarks/perception_same_outputs.py``).
 
-The kernels release the GIL (``nogil=True``).
+The kernels are compiled with the options of :mod:`services.perception.compiled`.
 """
 from __future__ import annotations
 
-import numba
 import numpy as np
 
-_JIT = dict(cache=True, nogil=True, error_model="numpy")
+from services.perception.compiled import kernel
+from services.perception.union_find import join, root
 
 
-@numba.njit(**_JIT)
+@kernel
 def voxel_centroids(p, voxel):
     """Centroids (3, m) of the occupied voxels of ``p`` (n, 3) float64, each point's voxel (n,) and
     each voxel's number of points (m,) float64.
@@ -93,7 +93,7 @@ def voxel_centroids(p, voxel):
     return total, voxel_of, count
 
 
-@numba.njit(**_JIT)
+@kernel
 def neighbour_balls(xyz, radius):
     """Each point's neighbours closer than ``radius``, itself excluded, as CSR rows.
 
@@ -188,7 +188,7 @@ def neighbour_balls(xyz, radius):
     return start, member
 
 
-@numba.njit(**_JIT)
+@kernel
 def ball_eigenvalues(xyz, start, member):
     """The two largest eigenvalues (l2, l1) of each point's ball covariance, shapes (m,).
 
@@ -233,15 +233,18 @@ def ball_eigenvalues(xyz, start, member):
     return l2, l1
 
 
-@numba.njit(**_JIT)
-def _root(parent, i):
-    while parent[i] != i:
-        parent[i] = parent[parent[i]]
-        i = parent[i]
-    return i
+@kernel
+def thin_voxels(xyz, start, member, linearity):
+    """Which points (m,) have a line for a ball (``start``, ``member``: :func:`neighbour_balls`):
+    the linearity ``(l1 - l2) / l1`` of the ball's covariance above ``linearity``."""
+    l2, l1 = ball_eigenvalues(xyz, start, member)
+    thin = np.empty(len(l1), dtype=np.bool_)
+    for i in range(len(l1)):
+        thin[i] = (l1[i] - l2[i]) > linearity * max(l1[i], 1e-18)
+    return thin
 
 
-@numba.njit(**_JIT)
+@kernel
 def linked_components(xyz, start, member, link, node):
     """Component (m,) of each point with ``node`` True, joined by neighbours closer than ``link``
     that are both nodes; -1 where ``node`` is False. Components are numbered from 0 in the order of
@@ -258,18 +261,13 @@ def linked_components(xyz, start, member, link, node):
                 continue
             gx, gy, gz = xyz[0, i] - xyz[0, j], xyz[1, i] - xyz[1, j], xyz[2, i] - xyz[2, j]
             if (gx * gx + gy * gy) + gz * gz <= l2:
-                ri, rj = _root(parent, i), _root(parent, j)
-                if ri != rj:
-                    if ri < rj:
-                        parent[rj] = ri
-                    else:
-                        parent[ri] = rj
+                join(parent, i, j)
     label = np.full(m, -1, dtype=np.int64)
     number = np.full(m, -1, dtype=np.int64)
     count = 0
     for i in range(m):
         if node[i]:
-            r = _root(parent, i)
+            r = root(parent, i)
             if number[r] < 0:
                 number[r] = count
                 count += 1
@@ -277,7 +275,7 @@ def linked_components(xyz, start, member, link, node):
     return label
 
 
-@numba.njit(**_JIT)
+@kernel
 def _quantile_sorted(v, q):
     """``np.quantile(v, q)`` (linear) of sorted ``v``: numpy's virtual index and interpolation."""
     virtual = (len(v) - 1) * q
@@ -292,7 +290,7 @@ def _quantile_sorted(v, q):
     return below + diff * gamma
 
 
-@numba.njit(**_JIT)
+@kernel
 def footprint_voxels(xyz, count, normal, basis, thin_radius, linearity, mostly_thin, link, body_piece,
                      on_outline, level, min_appendage):
     """Which voxels count in the footprint (m,), or all True (see ``footprint_mask``).
@@ -304,15 +302,12 @@ def footprint_voxels(xyz, count, normal, basis, thin_radius, linearity, mostly_t
     start, member = neighbour_balls(xyz, max(thin_radius, link))
     if link > thin_radius:
         # The balls are the wider radius; the covariances take the thin radius only.
-        inner_start, inner_member = neighbour_balls(xyz, thin_radius)
-        l2, l1 = ball_eigenvalues(xyz, inner_start, inner_member)
+        thin = thin_voxels(xyz, *neighbour_balls(xyz, thin_radius), linearity)
     else:
-        l2, l1 = ball_eigenvalues(xyz, start, member)
-    thin = np.empty(m, dtype=np.bool_)
+        thin = thin_voxels(xyz, start, member, linearity)
     thin_points = 0.0
     total = 0.0
     for i in range(m):
-        thin[i] = (l1[i] - l2[i]) > linearity * max(l1[i], 1e-18)
         total += count[i]
         if thin[i]:
             thin_points += count[i]
@@ -418,7 +413,7 @@ def footprint_voxels(xyz, count, normal, basis, thin_radius, linearity, mostly_t
     return counts
 
 
-@numba.njit(**_JIT)
+@kernel
 def outside_octagon(x, y):
     """Which of the 2-D points ``x``, ``y`` (n,) float64 may be vertices of their convex hull
     (Akl & Toussaint 1978), shape (n,) bool: all but those strictly inside the polygon of the
@@ -457,7 +452,7 @@ def outside_octagon(x, y):
     return keep
 
 
-@numba.njit(**_JIT)
+@kernel
 def hull_orientations(x, y, step):
     """The convex hull of the 2-D points ``x``, ``y`` (n,) float64 and the orientations its edges
     give a bounding rectangle.
@@ -469,6 +464,8 @@ def hull_orientations(x, y, step):
     indices (h,) and the orientations (a,); fewer than 3 vertices when the points are collinear.
     """
     n = len(x)
+    if n < 3:
+        return np.arange(n), np.empty(0)
     order = np.argsort(y, kind="mergesort")
     order = order[np.argsort(x[order], kind="mergesort")]
     chain = np.empty(2 * n + 1, dtype=np.int64)

@@ -8,13 +8,13 @@ a dozen numpy calls each making a frame-sized temporary.
 """
 from __future__ import annotations
 
-import numba
 import numpy as np
 
-_JIT = dict(cache=True, nogil=True, error_model="numpy")
+from services.perception.compiled import kernel
+from services.perception.union_find import join, root
 
 
-@numba.njit(**_JIT)
+@kernel
 def grid_members(points, width, height, stride, grid, labels, plane, min_height, assign_distance2):
     """The cloud's points in each labelled grid cell (see ``segmentation.grid_members``).
 
@@ -28,13 +28,16 @@ def grid_members(points, width, height, stride, grid, labels, plane, min_height,
     gh, gw = labels.shape
     a, b, c, d = plane[0], plane[1], plane[2], plane[3]
     n_labels = 0
+    cells = 0
     for r in range(gh):
         for col in range(gw):
-            if labels[r, col] + 1 > n_labels:
-                n_labels = labels[r, col] + 1
+            if labels[r, col] >= 0:
+                cells += 1
+                if labels[r, col] + 1 > n_labels:
+                    n_labels = labels[r, col] + 1
     count = np.zeros(n_labels + 1, dtype=np.int64)
-    kept = np.empty(gh * gw * stride * stride, dtype=np.int64)
-    kept_label = np.empty(gh * gw * stride * stride, dtype=np.int64)
+    kept = np.empty(cells * stride * stride, dtype=np.int64)
+    kept_label = np.empty(cells * stride * stride, dtype=np.int64)
     n = 0
     # Image row by image row: the kept pixels come in ascending index order.
     for r in range(gh):
@@ -71,7 +74,7 @@ def grid_members(points, width, height, stride, grid, labels, plane, min_height,
     return index_out, label_out
 
 
-@numba.njit(**_JIT)
+@kernel
 def _uniform_line(line, size, out):
     """scipy's ``uniform_filter1d`` of one line (mode "constant", cval 0, origin 0): the mean of
     ``line[i - size // 2 : i + size - size // 2]`` from a running sum in double that adds and
@@ -92,7 +95,7 @@ def _uniform_line(line, size, out):
         out[i] = tmp / size
 
 
-@numba.njit(**_JIT)
+@kernel
 def uniform_filter(image, size):
     """``scipy.ndimage.uniform_filter(image, size, mode="constant")`` of a float32 (H, W) image:
     the columns first, then the rows, the pass between them stored as float32. The column pass
@@ -122,14 +125,14 @@ def uniform_filter(image, size):
     return out
 
 
-@numba.njit(**_JIT)
+@kernel
 def normals_and_creases(grid, viewpoint, smoothing, step, offset, cos_limit, step_limit):
     """Normals of the smoothed point image and the crease pixels (see ``creases``).
 
     ``grid`` (H, W, 3) float32, NaN where invalid; ``viewpoint`` (3,) float32; ``cos_limit``
     float64 (the cosine of the concave angle), ``step_limit`` float32 (twice the step). Returns
-    the normals (3, H, W) float32 (unit, towards the viewpoint, NaN where undefined), the
-    smoothed points (3, H, W) float32 and the boundary (H, W) bool, dilated by a cross.
+    the normals (3, H, W) float32 (unit, towards the viewpoint, NaN where undefined) and the
+    boundary (H, W) bool, dilated by a cross.
     """
     h, w, _ = grid.shape
     valid = np.empty((h, w), dtype=np.float32)
@@ -203,10 +206,10 @@ def normals_and_creases(grid, viewpoint, smoothing, step, offset, cos_limit, ste
         for c in range(w):
             boundary[r, c] = cut[r, c] or (r > 0 and cut[r - 1, c]) or (r + 1 < h and cut[r + 1, c]) \
                 or (c > 0 and cut[r, c - 1]) or (c + 1 < w and cut[r, c + 1])
-    return normals, smoothed, boundary
+    return normals, boundary
 
 
-@numba.njit(**_JIT)
+@kernel
 def nearest_pixels(pa, candidates, pb, lo, hi, bound):
     """The nearest pair of pixels between two blobs, or none within ``bound``.
 
@@ -236,7 +239,7 @@ def nearest_pixels(pa, candidates, pb, lo, hi, bound):
     return best_i, best_j, np.sqrt(best2)
 
 
-@numba.njit(**_JIT)
+@kernel
 def contact_counts(labels, x, y, z, reach, near2, n):
     """How many pixel pairs of two blobs touch, shape (n, n) int64, upper triangle (a < b).
 
@@ -269,7 +272,7 @@ def contact_counts(labels, x, y, z, reach, near2, n):
     return count
 
 
-@numba.njit(**_JIT)
+@kernel
 def plane_inlier_counts(nf, of, x, y, z, distance):
     """Inliers of each plane hypothesis, shape (k,) int64.
 
@@ -290,7 +293,7 @@ def plane_inlier_counts(nf, of, x, y, z, distance):
     return counts
 
 
-@numba.njit(**_JIT)
+@kernel
 def grid_components(grid, mask, ranges, near, quadratic):
     """Connected components of ``mask`` (H, W) over 4-neighbours closer than the range-dependent
     limit ``near + quadratic * r * r`` of the first pixel of each pair (left, top), shape (H, W)
@@ -316,18 +319,7 @@ def grid_components(grid, mask, ranges, near, quadratic):
                 gy = grid[r, c, 1] - grid[r2, c2, 1]
                 gz = grid[r, c, 2] - grid[r2, c2, 2]
                 if gx * gx + gy * gy + gz * gz < limit2:
-                    a, b = i, r2 * w + c2
-                    while parent[a] != a:
-                        parent[a] = parent[parent[a]]
-                        a = parent[a]
-                    while parent[b] != b:
-                        parent[b] = parent[parent[b]]
-                        b = parent[b]
-                    if a != b:
-                        if a < b:
-                            parent[b] = a
-                        else:
-                            parent[a] = b
+                    join(parent, i, r2 * w + c2)
     labels = np.full((h, w), -1, dtype=np.int64)
     number = np.full(h * w, -1, dtype=np.int64)
     count = 0
@@ -335,9 +327,7 @@ def grid_components(grid, mask, ranges, near, quadratic):
         for c in range(w):
             if not mask[r, c]:
                 continue
-            a = r * w + c
-            while parent[a] != a:
-                a = parent[a]
+            a = root(parent, r * w + c)
             if number[a] < 0:
                 number[a] = count
                 count += 1
@@ -345,7 +335,7 @@ def grid_components(grid, mask, ranges, near, quadratic):
     return labels
 
 
-@numba.njit(**_JIT)
+@kernel
 def plane_inliers(x, y, z, plane, distance):
     """Which points (n,) are within ``distance`` of ``plane`` (4,), both float32: ``|((a x + b y)
     + c z) + d| < distance`` in float32, as the numpy expression it replaced."""

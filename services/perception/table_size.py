@@ -11,8 +11,8 @@ The table plane gives the vertical; in it:
   points projected onto the table, longest first. The rectangle has a side on an edge of the
   convex hull (Freeman & Shapira 1975), so the hull's edges (Andrew's monotone chain, compiled)
   are the only candidate orientations (pooled in quarter-degree steps). Only what the camera sees
-  is measured: the side of an object turned face-on may come out shorter than it is (its top face seen at a grazing angle), the long side and the height
-  are the reliable ones.
+  is measured: the side of an object turned face-on may come out shorter than it is (its top face
+  seen at a grazing angle), the long side and the height are the reliable ones.
 
 **Thin parts** — a mug's handle, a strap, a cable — do not count in the two horizontal sides: a
 handle is seen in some views and hidden behind its mug in others, and with it the mug's long side
@@ -109,7 +109,7 @@ def min_area_rectangle(xy: np.ndarray) -> np.ndarray:
     # pooled in steps of ORIENTATION_STEP (a side error below 0.2 %) to keep the search linear in
     # the hull size.
     vertices, angle = kernels.hull_orientations(np.ascontiguousarray(outer[:, 0]), np.ascontiguousarray(outer[:, 1]),
-                                                ORIENTATION_STEP) if len(outer) >= 3 else (np.zeros(0, np.int64), None)
+                                                ORIENTATION_STEP)
     if len(vertices) < 3:
         # Collinear or too few points: the extent along the principal axis, no width.
         centred = xy - xy.mean(axis=0)
@@ -158,8 +158,7 @@ def thin_part_mask(points: np.ndarray, radius: float = THIN_RADIUS, linearity: f
     if len(p) < 3:
         return np.zeros(len(p), dtype=bool)
     centroid, voxel_of, _ = kernels.voxel_centroids(p, voxel)
-    l2, l1 = kernels.ball_eigenvalues(centroid, *kernels.neighbour_balls(centroid, radius))
-    return ((l1 - l2) > linearity * np.maximum(l1, 1e-18))[voxel_of]
+    return kernels.thin_voxels(centroid, *kernels.neighbour_balls(centroid, radius), linearity)[voxel_of]
 
 
 def footprint_mask(points: np.ndarray, plane: np.ndarray, link: float = LINK, body_piece: float = BODY_PIECE,

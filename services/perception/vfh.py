@@ -56,8 +56,9 @@ import ctypes
 import ctypes.util
 import functools
 
-import numba
 import numpy as np
+
+from services.perception.compiled import kernel
 
 __all__ = ["compute_vfh", "VFH_SIZE", "N_BINS_ANGLE", "N_BINS_DISTANCE", "N_BINS_VIEWPOINT",
            "VFH_BLOCKS"]
@@ -153,7 +154,7 @@ def _vfh_published(p: np.ndarray, n: np.ndarray, vp: np.ndarray) -> np.ndarray:
     return out.astype(np.float32)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel
 def _published_bin(x, lo, hi, n_bins):
     """``floor((x - lo) / (hi - lo) * n_bins)`` clipped to the bins (a NaN to the first)."""
     if not x == x:
@@ -166,7 +167,7 @@ def _published_bin(x, lo, hi, n_bins):
     return int(k)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+@kernel
 def _published_counts(px, py, pz, nx, ny, nz, c, u, view_dir):
     """Point counts (308,) int64 of the five blocks of the published VFH (see the module)."""
     m = len(px)
