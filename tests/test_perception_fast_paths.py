@@ -254,11 +254,31 @@ def test_kernel_grid_components_are_ndimage_labels_of_the_pair_graph():
     assert most > 5  # a test of single components could not fail
 
 
+def _hsv_in_numpy(rgb):
+    """Hue, saturation and value as numpy computed them, channel by channel in float32."""
+    r, g, b = (rgb[:, k].astype(np.float32) / 255.0 for k in range(3))
+    v = np.maximum(np.maximum(r, g), b)
+    spread = v - np.minimum(np.minimum(r, g), b)
+    s = np.where(v > 0, spread / np.maximum(v, 1e-12), 0.0)
+    safe = np.maximum(spread, 1e-12)
+    h = np.where(v == r, ((g - b) / safe) % 6.0,
+                 np.where(v == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0)) * 60.0
+    return np.where(spread > 0, h, 0.0), s, v
+
+
+def test_compiled_hsv_is_numpys_for_every_colour():
+    every = np.stack(np.meshgrid(*[np.arange(256)] * 3, indexing="ij"), -1).reshape(-1, 3).astype(np.uint8)
+    for part in np.array_split(every, 16):
+        got, want = rgb_to_hsv(part), _hsv_in_numpy(part)
+        for a, b in zip(got, want):
+            assert a.dtype == b.dtype == np.float32 and np.array_equal(a, b)
+
+
 def _histogram_in_numpy(rgb):
-    """The colour histogram as numpy computed it, from rgb_to_hsv's arrays."""
+    """The colour histogram as numpy computed it, from numpy's hue, saturation and value."""
     from services.perception.color import MIN_CHROMA, MIN_SATURATION, N_BINS, N_GREY, N_HUE, N_SAT
 
-    h, s, v = rgb_to_hsv(rgb)
+    h, s, v = _hsv_in_numpy(rgb)
     chromatic = (s >= MIN_SATURATION) & (v * s >= MIN_CHROMA)
     hc, sc = h[chromatic], s[chromatic]
     t = hc / (360.0 / N_HUE)

@@ -69,19 +69,9 @@ MIN_CHROMA = 0.05
 
 
 def rgb_to_hsv(rgb: np.ndarray):
-    """Hue (degrees, 0-360), saturation and value (0-1) of uint8 RGB colours of shape (N, 3)."""
-    # Per channel (contiguous columns): numpy's reductions over an axis of length 3 are several
-    # times slower than two elementwise maxima, which give the same values.
-    rgb = np.asarray(rgb)
-    r, g, b = (rgb[:, k].astype(np.float32) / 255.0 for k in range(3))
-    v = np.maximum(np.maximum(r, g), b)
-    spread = v - np.minimum(np.minimum(r, g), b)
-    s = np.where(v > 0, spread / np.maximum(v, 1e-12), 0.0)
-    safe = np.maximum(spread, 1e-12)
-    h = np.where(v == r, ((g - b) / safe) % 6.0,
-                 np.where(v == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0)) * 60.0
-    h = np.where(spread > 0, h, 0.0)
-    return h, s, v
+    """Hue (degrees, 0-360), saturation and value (0-1) of uint8 RGB colours of shape (N, 3),
+    each float32 (N,): :func:`_hsv` per colour."""
+    return _hsv_arrays(np.ascontiguousarray(rgb, dtype=np.uint8).reshape(-1, 3))
 
 
 def color_bins(rgb: np.ndarray, n_hue: int = N_HUE) -> np.ndarray:
@@ -125,8 +115,9 @@ _F = np.float32
 
 @kernel
 def _hsv(red, green, blue):
-    """:func:`rgb_to_hsv` of one uint8 colour, the same float32 arithmetic (numpy's remainder:
-    ``fmod``, then the divisor added to a negative result)."""
+    """Hue (degrees), saturation and value of one uint8 colour, float32: value the largest channel,
+    saturation its spread over it, hue from which channel is largest, in float32 with numpy's
+    remainder (``fmod``, then the divisor added to a negative result)."""
     r, g, b = _F(red) / _F(255.0), _F(green) / _F(255.0), _F(blue) / _F(255.0)
     v = max(max(r, g), b)
     spread = v - min(min(r, g), b)
@@ -146,6 +137,16 @@ def _hsv(red, green, blue):
     if not spread > 0:
         h = _F(0.0)
     return h, s, v
+
+
+@kernel
+def _hsv_arrays(rgb):
+    """:func:`_hsv` of each colour of ``rgb`` (N, 3) uint8: hue, saturation, value, float32 (N,)."""
+    n = rgb.shape[0]
+    hue, sat, val = np.empty(n, dtype=np.float32), np.empty(n, dtype=np.float32), np.empty(n, dtype=np.float32)
+    for i in range(n):
+        hue[i], sat[i], val[i] = _hsv(rgb[i, 0], rgb[i, 1], rgb[i, 2])
+    return hue, sat, val
 
 
 @kernel

@@ -21,7 +21,7 @@ def compile_kernels() -> float:
     """Call every kernel once, through the functions the pipeline calls them with (the same
     argument types, so the same compiled signatures); returns the seconds it took."""
     from services.perception import segmentation_kernels
-    from services.perception.color import color_histogram
+    from services.perception.color import color_bins, color_histogram
     from services.perception.creases import normals_and_creases
     from services.perception.plane import PlaneTracker
     from services.perception.segmentation import SegmentationConfig, grid_members
@@ -38,7 +38,9 @@ def compile_kernels() -> float:
     compute_vfh(box, rng.normal(size=box.shape), np.zeros(3))
     table = np.concatenate([rng.uniform(-0.5, 0.5, size=(3000, 2)), np.full((3000, 1), 0.8)], axis=1)
     PlaneTracker().update(table, np.zeros(3))  # the RANSAC's scoring and the refits' inliers
-    color_histogram(rng.integers(0, 256, size=(100, 3)).astype(np.uint8))
+    colours = rng.integers(0, 256, size=(100, 3)).astype(np.uint8)
+    color_histogram(colours)
+    color_bins(colours)  # the merges' bins: rgb_to_hsv's loop
     thin_part_mask(box)
     config = SegmentationConfig()
     h, w, s = 24, 32, config.stride
@@ -51,6 +53,9 @@ def compile_kernels() -> float:
     segmentation_kernels.grid_components(np.ascontiguousarray(grid), labels >= 0, ranges, np.float32(0.005),
                                          np.float32(0.01))
     grid_members(points, w, h, grid, labels, np.array([0.0, 0.0, -1.0, 0.9]), config)
+    decoded = points.copy()
+    decoded.setflags(write=False)  # a decoded cloud's points are a read-only view of the payload
+    grid_members(decoded, w, h, grid, labels, np.array([0.0, 0.0, -1.0, 0.9]), config)
     pixels = rng.integers(0, 50, size=(40, 2)).astype(np.float64)
     segmentation_kernels.nearest_pixels(pixels, np.arange(20), pixels[20:], pixels[20:].min(axis=0),
                                         pixels[20:].max(axis=0), 60.0)
