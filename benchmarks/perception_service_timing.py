@@ -28,15 +28,19 @@ REFERENCE_PCL_MS = 1500.0
 SPARE_COPY_WAIT = 0.01
 
 
+def process_tasks(pid: int) -> list[Path]:
+    """The ``/proc/<pid>/task/<tid>`` directories of process ``pid``'s threads (none once it is gone)."""
+    try:
+        return list(Path(f"/proc/{pid}/task").iterdir())
+    except OSError:
+        return []
+
+
 def _thread_runtimes(pid: int) -> dict[int, float]:
     """CPU time (s, nanosecond resolution) of each thread of process ``pid``, by thread id, from
     ``/proc/<pid>/task/<tid>/schedstat``; empty where unreadable (no schedstats in the kernel)."""
     out = {}
-    try:
-        tasks = list(Path(f"/proc/{pid}/task").iterdir())
-    except OSError:
-        return out
-    for task in tasks:
+    for task in process_tasks(pid):
         try:
             out[int(task.name)] = int((task / "schedstat").read_text().split()[0]) / 1e9
         except (OSError, ValueError, IndexError):

@@ -32,11 +32,7 @@ def thread_cpu(pid: int) -> dict[str, float]:
     threads are named, e.g. ``rx-0``, ``app-0``; CPython's all carry the program's name)."""
     out: dict[str, float] = {}
     tick = os.sysconf("SC_CLK_TCK")
-    try:
-        tasks = list(Path(f"/proc/{pid}/task").iterdir())
-    except OSError:
-        return out
-    for task in tasks:
+    for task in perception_service_timing.process_tasks(pid):
         try:
             head, tail = (task / "stat").read_text().rsplit(")", 1)
         except OSError:
