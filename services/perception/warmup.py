@@ -20,11 +20,11 @@ import numpy as np
 def compile_kernels() -> float:
     """Call every kernel once, through the functions the pipeline calls them with (the same
     argument types, so the same compiled signatures); returns the seconds it took."""
-    from services.perception import segmentation_kernels
+    from services.perception.blob_merges import merge_occluded_parts, merge_same_colour_neighbours
     from services.perception.color import color_bins, color_histogram
-    from services.perception.creases import normals_and_creases
+    from services.perception.creases import normals_and_creases, planar
     from services.perception.plane import PlaneTracker
-    from services.perception.segmentation import SegmentationConfig, grid_members
+    from services.perception.segmentation import SegmentationConfig, _grid_components, grid_members
     from services.perception.table_size import table_size, thin_part_mask
     from services.perception.vfh import compute_vfh
 
@@ -50,19 +50,16 @@ def compile_kernels() -> float:
     normals, _ = normals_and_creases(grid, np.zeros(3), config)
     labels = np.where(np.isfinite(normals[..., 0]), 0, -1).astype(np.int64)
     ranges = np.sqrt((grid * grid).sum(axis=2)).astype(np.float32)
-    segmentation_kernels.grid_components(np.ascontiguousarray(grid), labels >= 0, ranges, np.float32(0.005),
-                                         np.float32(0.01))
     grid_members(points, w, h, grid, labels, np.array([0.0, 0.0, -1.0, 0.9]), config)
     decoded = points.copy()
     decoded.setflags(write=False)  # a decoded cloud's points are a read-only view of the payload
     grid_members(decoded, w, h, grid, labels, np.array([0.0, 0.0, -1.0, 0.9]), config)
-    pixels = rng.integers(0, 50, size=(40, 2)).astype(np.float64)
-    segmentation_kernels.nearest_pixels(pixels, np.arange(20), pixels[20:], pixels[20:].min(axis=0),
-                                        pixels[20:].max(axis=0), 60.0)
-    blobs = np.where(np.isfinite(normals[..., 0]), np.arange(normals.shape[1]) // 4, -1).astype(np.int64)
-    segmentation_kernels.contact_counts(blobs, *(np.ascontiguousarray(grid[..., k]) for k in range(3)),
-                                        config.contact_pixels, np.float32(config.assign_distance ** 2),
-                                        int(blobs.max()) + 1)
+    window = planar(grid)
+    _grid_components(window, labels >= 0, ranges, config)
+    # Blobs of four columns each, side by side: both merges reach their kernels.
+    blobs = np.where(labels >= 0, np.arange(labels.shape[1]) // 4, -1)
+    merge_occluded_parts(ranges, blobs, config)
+    merge_same_colour_neighbours(window, rng.integers(0, 256, size=(blobs.size, 3)).astype(np.uint8), blobs, config)
     return time.perf_counter() - start
 
 
