@@ -169,18 +169,14 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     joined = []
     for a in range(n):
         pa = outline[a]
+        every = np.arange(len(pa))
         for b in np.flatnonzero(near[a, a + 1:]) + a + 1:
-            # Only the pixels of a within the gap of b's box can be within the gap of b: the
-            # others' queries find nothing, so the nearest pair is the same without them.
-            off = np.maximum(0, np.maximum(lo[b] - pa, pa - hi[b]))
-            close = np.flatnonzero(off[:, 0] * off[:, 0] + off[:, 1] * off[:, 1]
-                                   <= (config.merge_gap_pixels + 1) ** 2)
-            if not len(close):
-                continue
-            m, j, dist = kernels.nearest_pixels(pa, close, outline[b], lo[b], hi[b], float(config.merge_gap_pixels))
+            # The kernel skips the pixels of a whose distance to b's box is no less than the
+            # nearest pair found so far (at first the gap): they cannot be nearer.
+            m, j, dist = kernels.nearest_pixels(pa, every, outline[b], lo[b], hi[b], float(config.merge_gap_pixels))
             if m < 0 or dist < 2:
                 continue  # too far apart, or touching (then the crease test split them on purpose)
-            p0, p1 = pa[close[m]].astype(int), outline[b][j].astype(int)
+            p0, p1 = pa[m].astype(int), outline[b][j].astype(int)
             z0, z1 = ranges[p0[0], p0[1]], ranges[p1[0], p1[1]]
             if not abs(z0 - z1) <= config.merge_depth:
                 continue
