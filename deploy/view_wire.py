@@ -6,6 +6,8 @@ contract v2's per-object percepts of a PerceptClusters, read off the wire map wh
 from __future__ import annotations
 
 import logging
+import queue
+import threading
 from collections.abc import Callable
 
 import zenoh
@@ -49,26 +51,40 @@ def cluster_objects(msg: PerceptClusters, raw: dict) -> tuple[dict | None, dict 
 
 def subscribe(session: zenoh.Session, keys: Keys, view) -> list:
     """Subscribers feeding ``view`` (a :class:`deploy.view_entities.StackView`) from the stack's
-    keys; undeclare them (or close the session)."""
+    keys; undeclare them (or close the session).
+
+    The callbacks only copy each payload into a queue that one thread of the view drains in
+    order: drawing a cloud takes tens of milliseconds, and a callback that held Zenoh's receiving
+    thread that long let the router's queue to this session overflow on a loaded machine, where
+    it drops what the stack publishes (a 4.4 MiB cloud is some seventy batches).
+    """
     handlers: dict[str, tuple[type, Callable]] = {
         keys.cloud: (PointCloud, view.on_cloud), keys.object_features: (ObjectFeatures, view.on_objects),
         keys.joints: (JointSamples, view.on_joints), keys.utterance: (Utterance, view.on_utterance),
         keys.clusters: (PerceptClusters, view.on_clusters), keys.updates: (Mappings, view.on_mappings),
     }
+    received: queue.SimpleQueue = queue.SimpleQueue()
+
+    def show(cls, fn, key, payload: bytes) -> None:
+        try:
+            msg = decode(cls, payload)
+            if cls is PerceptClusters:
+                fn(msg, *cluster_objects(msg, unpackb(payload, max_bytes=PerceptClusters.max_bytes)))
+                return
+            fn(msg)
+        except ContractError as exc:
+            log.warning("not shown: bad %s on %s: %s", cls.__name__, key, exc)
+        except Exception:  # the view must never take the stack's messages down with it
+            log.exception("could not show a %s", cls.__name__)
+
+    def drain() -> None:
+        while True:
+            show(*received.get())
 
     def make(cls, fn):
         def callback(sample: zenoh.Sample) -> None:
-            try:
-                payload = sample.payload.to_bytes()
-                msg = decode(cls, payload)
-                if cls is PerceptClusters:
-                    fn(msg, *cluster_objects(msg, unpackb(payload, max_bytes=PerceptClusters.max_bytes)))
-                    return
-                fn(msg)
-            except ContractError as exc:
-                log.warning("not shown: bad %s on %s: %s", cls.__name__, sample.key_expr, exc)
-            except Exception:  # the view must never take the stack's messages down with it
-                log.exception("could not show a %s", cls.__name__)
+            received.put((cls, fn, str(sample.key_expr), sample.payload.to_bytes()))
         return callback
 
+    threading.Thread(target=drain, name="view-draw", daemon=True).start()
     return [session.declare_subscriber(key, make(cls, fn)) for key, (cls, fn) in handlers.items()]
