@@ -202,7 +202,7 @@ def run(name: str, args: argparse.Namespace) -> int:
     try:
         with zenoh.open(stack.client_config()) as session:
             keys = stack.keys
-            view_subs, recording = [], None
+            view, view_subs, recording = None, None, None
             if args.view or args.view_save:
                 from deploy.view import StackView, Truth, open_recording, subscribe
 
@@ -217,7 +217,8 @@ def run(name: str, args: argparse.Namespace) -> int:
                     for unit, concept in zip(s.units, s.concepts):
                         lexicon.setdefault(unit, concept)
                 truth = Truth({s.situation: s.truth for s in played}, lexicon)
-                view_subs = subscribe(session, keys, StackView(recording, truth=truth))
+                view = StackView(recording, truth=truth)
+                view_subs = subscribe(session, keys, view)
             listener = None
             if scenes:
                 from deploy.demo_scenes import SceneListener
@@ -255,9 +256,14 @@ def run(name: str, args: argparse.Namespace) -> int:
             else:
                 result = evaluate(session, keys, scenario, report, mappings)
             if recording is not None:
-                time.sleep(1.0)  # the last situation's update reaches the view too
-                for sub in view_subs:
-                    sub.undeclare()
+                # the recording ends with every situation played and the lexicon queried above
+                for s in played:
+                    view.expect(s.situation, cloud=True, chunks=0)
+                view.expect_learned(int(mappings.get("situations", 0)))
+                if not view.wait_caught_up(30.0):
+                    print(f"groundling demo: the view had not seen all of the stack's answers after 30 s: "
+                          f"{'; '.join(view.missing()[:3])}", file=sys.stderr)
+                view_subs.close()
                 recording.flush()
     finally:
         stack.stop()

@@ -74,10 +74,8 @@ def run(name: str, args: argparse.Namespace) -> int:
     stop = runtime.stop_on_signals(log)
     with zenoh.open(runtime.session_config(args)) as session:
         view = StackView(rec, segment=not args.no_segments)
-        subs = subscribe(session, Keys(args.namespace), view)
-        runtime.wait_for_stop(stop)
-        for s in subs:
-            s.undeclare()
+        with subscribe(session, Keys(args.namespace), view):
+            runtime.wait_for_stop(stop)
     rec.flush()
     time.sleep(0.1)
     return 0

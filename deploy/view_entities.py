@@ -53,7 +53,10 @@ class StackView:
         self._starts: dict[str, float] = {}  # first sample time of each situation's action
         self._words: dict[str, str] = {}  # percept -> grounded word
         self._heard: set[str] = set()  # situations whose utterance was seen
-        self._clustered_at = self._mapped_at = 0.0  # monotonic times of the last clusters, mappings
+        self._chunk_counts: dict[str, int] = {}  # situation -> joint chunks shown
+        self._learned = -1  # the most situations a lexicon seen had learned
+        self._expected: dict[str, tuple[bool, int]] = {}  # situation -> (a cloud, joint chunks) due
+        self._learned_due = 0
         self._pipeline = None
         if segment:
             from services.perception.pipeline import PerceptionPipeline
@@ -111,6 +114,7 @@ class StackView:
             if chunk in self._chunks or not len(t):
                 return
             self._chunks.add(chunk)
+            self._chunk_counts[msg.situation] = self._chunk_counts.get(msg.situation, 0) + 1
             self._at(msg.situation)
             start = self._starts.setdefault(msg.situation, float(t[0]))
             times = rr.TimeColumn("action_time", duration=t - start)
@@ -137,7 +141,6 @@ class StackView:
         rr = self.rr
         with self._lock:
             self._at(msg.situation)
-            self._clustered_at = time.monotonic()
             self._percepts[msg.situation] = list(msg.percepts)
             if objects is not None:
                 self._object_percepts[msg.situation] = objects
@@ -164,7 +167,7 @@ class StackView:
     def on_mappings(self, m: Mappings) -> None:
         rr = self.rr
         with self._lock:
-            self._mapped_at = time.monotonic()
+            self._learned = max(self._learned, int(m.situations))
             words = {w: e.get("percept") for w, e in m.words.items()}
             self._words = {p: e.get("word") for p, e in m.percepts.items() if e.get("word")}
             grounded = sum(1 for p in words.values() if p)
@@ -187,10 +190,49 @@ class StackView:
                        rr.AnnotationContext([(i, f"{modality}:{i} {self._words[f'{modality}:{i}']}") for i in ids]),
                        static=True, recording=self.rec)
 
-    def caught_up(self) -> bool:
-        """Every situation heard is clustered and a lexicon came after the last clustering."""
+    # -- waiting for a stack ---------------------------------------------------------------------
+    def expect(self, situation: str, cloud: bool, chunks: int) -> None:
+        """Tell the view what a player published for ``situation`` (its utterance, a cloud or not,
+        ``chunks`` joint chunks), for :meth:`missing` to wait for it and for its clusters."""
         with self._lock:
-            return bool(self._heard) and self._heard <= set(self._percepts) and self._mapped_at > self._clustered_at
+            self._expected[situation] = (bool(cloud), int(chunks))
+
+    def expect_learned(self, situations: int) -> None:
+        """Wait (:meth:`missing`) for a lexicon learned from at least ``situations`` situations."""
+        with self._lock:
+            self._learned_due = int(situations)
+
+    def missing(self) -> list[str]:
+        """What of the expected is not in yet: per situation its utterance, cloud, joint chunks and
+        clusters, and the lexicon; empty once every part has been drawn.
+
+        The lexicon is waited for by its count of situations learned, not by its arrival after the
+        clusters: Zenoh keeps the order of each publisher's samples but not across publishers, and a
+        lexicon is seen before the clusters it was learned from when the router's queue to this
+        session is backed up by a cloud.
+        """
+        with self._lock:
+            out = []
+            for sid, (cloud, chunks) in self._expected.items():
+                parts = [name for name, due, seen in (("utterance", True, sid in self._heard),
+                                                      ("cloud", cloud, sid in self._objects),
+                                                      ("clusters", True, sid in self._percepts)) if due and not seen]
+                got = self._chunk_counts.get(sid, 0)
+                if got < chunks:
+                    parts.append(f"{got} of {chunks} joint chunks")
+                if parts:
+                    out.append(f"{sid}: {', '.join(parts)}")
+            if self._learned < self._learned_due:
+                have = "no lexicon" if self._learned < 0 else f"a lexicon of {self._learned} situations"
+                out.append(f"lexicon: {have}, {self._learned_due} due")
+            return out
+
+    def caught_up(self) -> bool:
+        """Something was expected (:meth:`expect`) and none of it is :meth:`missing`."""
+        with self._lock:
+            if not self._expected:
+                return False
+        return not self.missing()
 
     def wait_caught_up(self, timeout: float, interval: float = 0.1) -> bool:
         """Wait up to ``timeout`` s for :meth:`caught_up`; its last value."""

@@ -49,42 +49,77 @@ def cluster_objects(msg: PerceptClusters, raw: dict) -> tuple[dict | None, dict 
             {str(k): object_percepts(v) for k, v in relabeled.items()} if relabeled else None)
 
 
-def subscribe(session: zenoh.Session, keys: Keys, view) -> list:
+class ViewSubscription:
+    """The subscribers feeding a view and the one thread that draws what they receive, in the
+    order received. :meth:`close` (or leaving the ``with`` block) undeclares the subscribers and
+    then waits for the thread to draw everything already received, so a recording closed after it
+    holds every message the view was given."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, view):
+        handlers: dict[str, tuple[type, Callable]] = {
+            keys.cloud: (PointCloud, view.on_cloud), keys.object_features: (ObjectFeatures, view.on_objects),
+            keys.joints: (JointSamples, view.on_joints), keys.utterance: (Utterance, view.on_utterance),
+            keys.clusters: (PerceptClusters, view.on_clusters), keys.updates: (Mappings, view.on_mappings),
+        }
+        self._received: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._drain, name="view-draw", daemon=True)
+        self._thread.start()
+        self._subs = [session.declare_subscriber(key, self._callback(cls, fn)) for key, (cls, fn) in handlers.items()]
+
+    def _callback(self, cls, fn):
+        def callback(sample: zenoh.Sample) -> None:
+            self._received.put((cls, fn, str(sample.key_expr), sample.payload.to_bytes()))
+        return callback
+
+    def _drain(self) -> None:
+        while (item := self._received.get()) is not None:
+            _show(*item)
+
+    def close(self, timeout: float = 30.0) -> bool:
+        """Undeclare the subscribers, then wait up to ``timeout`` s for what they received to be
+        drawn; False if the drawing thread had not finished by then."""
+        for s in self._subs:
+            s.undeclare()
+        self._subs = []
+        if self._thread.is_alive():
+            self._received.put(None)
+            self._thread.join(timeout)
+        if self._thread.is_alive():
+            log.warning("the view had not drawn everything it received after %.0f s", timeout)
+            return False
+        return True
+
+    def __enter__(self) -> ViewSubscription:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _show(cls, fn, key, payload: bytes) -> None:
+    """Decode and check one payload and hand it to the view's ``fn``; a bad one is a log line."""
+    try:
+        msg = decode(cls, payload)
+        if cls is PerceptClusters:
+            fn(msg, *cluster_objects(msg, unpackb(payload, max_bytes=PerceptClusters.max_bytes)))
+            return
+        fn(msg)
+    except ContractError as exc:
+        log.warning("not shown: bad %s on %s: %s", cls.__name__, key, exc)
+    except Exception:  # the view must never take the stack's messages down with it
+        log.exception("could not show a %s", cls.__name__)
+
+
+def subscribe(session: zenoh.Session, keys: Keys, view) -> ViewSubscription:
     """Subscribers feeding ``view`` (a :class:`deploy.view_entities.StackView`) from the stack's
-    keys; undeclare them (or close the session).
+    keys; close the returned :class:`ViewSubscription` (or use it in ``with``) when done.
 
     The callbacks only copy each payload into a queue that one thread of the view drains in
     order: drawing a cloud takes tens of milliseconds, and a callback that held Zenoh's receiving
-    thread that long let the router's queue to this session overflow on a loaded machine, where
-    it drops what the stack publishes (a 4.4 MiB cloud is some seventy batches).
+    thread that long backed up the router's queue to this session (a 4.4 MiB cloud is some
+    seventy batches), and with congestion control BLOCK the router's forwarding to the stack's
+    own services waits behind it. The order is the
+    order of arrival, which Zenoh keeps per publisher only: a lexicon may arrive before the
+    clusters it was learned from (see :meth:`deploy.view_entities.StackView.caught_up`).
     """
-    handlers: dict[str, tuple[type, Callable]] = {
-        keys.cloud: (PointCloud, view.on_cloud), keys.object_features: (ObjectFeatures, view.on_objects),
-        keys.joints: (JointSamples, view.on_joints), keys.utterance: (Utterance, view.on_utterance),
-        keys.clusters: (PerceptClusters, view.on_clusters), keys.updates: (Mappings, view.on_mappings),
-    }
-    received: queue.SimpleQueue = queue.SimpleQueue()
-
-    def show(cls, fn, key, payload: bytes) -> None:
-        try:
-            msg = decode(cls, payload)
-            if cls is PerceptClusters:
-                fn(msg, *cluster_objects(msg, unpackb(payload, max_bytes=PerceptClusters.max_bytes)))
-                return
-            fn(msg)
-        except ContractError as exc:
-            log.warning("not shown: bad %s on %s: %s", cls.__name__, key, exc)
-        except Exception:  # the view must never take the stack's messages down with it
-            log.exception("could not show a %s", cls.__name__)
-
-    def drain() -> None:
-        while True:
-            show(*received.get())
-
-    def make(cls, fn):
-        def callback(sample: zenoh.Sample) -> None:
-            received.put((cls, fn, str(sample.key_expr), sample.payload.to_bytes()))
-        return callback
-
-    threading.Thread(target=drain, name="view-draw", daemon=True).start()
-    return [session.declare_subscriber(key, make(cls, fn)) for key, (cls, fn) in handlers.items()]
+    return ViewSubscription(session, keys, view)

@@ -184,3 +184,38 @@ def test_each_object_is_coloured_by_its_own_percepts_from_contract_v2_objects(sh
     count = lambda ids: {int(i): int((ids == i).sum()) for i in np.unique(ids)}  # noqa: E731
     assert count(shape[0]) == {3: sizes[0], 5: sizes[1]} and count(color[0]) == {1: sizes[0] + sizes[1]}
     assert count(shape[1]) == {7: sizes[0], 5: sizes[1]} and count(color[1]) == {1: sizes[0], 2: sizes[1]}
+
+
+def test_the_view_is_caught_up_by_what_it_has_drawn_not_by_the_order_of_arrival(tmp_path):
+    """Zenoh orders samples per publisher only: a lexicon may reach the view before the clusters it
+    was learned from. The view waits for every part a player published, the clusters of each
+    situation and a lexicon that counts them all, in whatever order they come."""
+    from common.messages import JointSamples, Mappings, PerceptClusters, PointCloud, Utterance
+    from deploy.view import StackView
+
+    rec = rerun.RecordingStream("caught-up-test")
+    rec.save(tmp_path / "c.rrd")
+    view = StackView(rec, segment=False)
+    assert not view.caught_up()  # nothing expected yet
+    pts = np.zeros((4, 3), np.float32)
+    cloud = PointCloud(situation="s1", points=pts, width=2, height=2, colors=np.zeros((4, 3), np.uint8), stamp=1.0,
+                       viewpoint=[0.0, 0.0, 0.0])
+
+    def chunk(seq):
+        return JointSamples(situation="s1", t=np.array([seq, seq + 0.5]), channels={"arm": np.zeros(2)}, seq=seq)
+
+    view.expect("s1", cloud=True, chunks=2)
+    view.expect_learned(5)  # four learned before the player started
+    view.on_utterance(Utterance(situation="s1", text="lift the can"))
+    view.on_mappings(Mappings(situations=5))  # before the clusters it was learned from
+    assert view.missing() == ["s1: cloud, clusters, 0 of 2 joint chunks"]
+    view.on_joints(chunk(0))
+    view.on_joints(chunk(0))  # a repeat is not a second chunk
+    view.on_clusters(PerceptClusters(situation="s1", revision=1, percepts=["shape:0"]))
+    assert view.missing() == ["s1: cloud, 1 of 2 joint chunks"]
+    view.on_joints(chunk(1))
+    view.on_cloud(cloud)
+    assert view.missing() == [] and view.caught_up()
+    view.expect_learned(6)
+    view.on_mappings(Mappings(situations=4))  # an older lexicon arriving late does not count down
+    assert view.missing() == ["lexicon: a lexicon of 5 situations, 6 due"] and not view.caught_up()

@@ -99,7 +99,10 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
 
 
-def run(name: str, args: argparse.Namespace) -> int:
+def run(name: str, args: argparse.Namespace, on_published=None) -> int:
+    """Play the bag ``args`` names; ``on_published(situation)``, if given, is called with each
+    CutSituation once its messages are put. 0 when the bag was played, 1 on an unreadable bag,
+    2 on bad options."""
     import signal
 
     import zenoh
@@ -136,6 +139,8 @@ def run(name: str, args: argparse.Namespace) -> int:
                     if stop.is_set():
                         break
                     messages += pub.publish(sit)
+                    if on_published is not None:
+                        on_published(sit)
                     situations += 1
                     bar.update(1)
             stop.wait(args.linger)
