@@ -120,12 +120,19 @@ def start_service(router: str, tmp_path: Path) -> Iterator[Callable[..., Service
     with zenoh.open(build_config("client", connect=[router])) as watcher:
 
         def _start(name: str, *args: str, namespace: str | None = None, timeout: float = 60.0) -> ServiceProcess:
+            # A killed instance's liveliness token lingers until the router has seen its link
+            # close; ready would then be read off the dead one's token, and a query sent at once
+            # finds no queryable (the new one's declarations not yet at the router).
+            if any(sp.name == name and sp.proc.poll() is not None for sp in started):
+                if not wait_for(lambda: not service_alive(watcher, name, namespace), 15.0):
+                    raise AssertionError(f"the killed {name}'s liveliness token was still seen after 15 s")
             argv = ["--connect", router, *args]
             if namespace:
                 argv += ["--namespace", namespace]
             sp = ServiceProcess(name, argv, tmp_path / f"{name}-{len(started)}.log")
             started.append(sp)
-            if not wait_for(lambda: sp.proc.poll() is not None or service_alive(watcher, name, namespace), timeout):
+            if not wait_for(lambda: sp.proc.poll() is not None
+                            or ("ready as" in sp.log() and service_alive(watcher, name, namespace)), timeout):
                 raise AssertionError(f"{name} did not become ready in {timeout}s:\n{sp.log()}")
             if sp.proc.poll() is not None:
                 raise AssertionError(f"{name} exited with {sp.proc.returncode}:\n{sp.log()}")
