@@ -131,3 +131,52 @@ def test_the_refit_process_leaves_when_its_parent_is_killed(tmp_path):
     if alive:
         os.kill(child, 9)
     assert not alive, "the refit process outlived its killed parent"
+
+
+def test_the_refit_process_copy_of_a_store_gives_the_refit_of_the_store(caplog):
+    """The store's rows go to the refit process in batches as they are stored; a refit is sent only
+    the rows not sent yet, and gives what a refit of the store in place gives: also when the
+    refit process is new (it holds nothing: the store is sent again) and when its copy does not
+    follow the store (the refit is then computed in place, and the copy started over)."""
+    from services.clustering import refit
+
+    x = separated(1400, seed=4).actions.astype(np.float32)
+    config = default_configs(full_below=60, model_size=200)["action"]
+    fit = partial(fit_model, config)
+    mirror = refit.StoreMirror()
+    mirror.sync(x[:1100])
+    assert mirror.sent == 2 * refit.MIRROR_BATCH  # whole batches only; the rest goes with the refit
+    in_place = BackgroundRefit(fit, lambda: x, 1300, 1400, background=False).result(1400)
+
+    def background():
+        r = BackgroundRefit(fit, lambda: x, 1300, 1400, mirror=mirror)
+        assert mirror.sent == 1300
+        return r.result(1400)
+
+    for model in (background(), None):
+        if model is None:  # a new refit process: the copy is sent again, whole
+            refit.shutdown_pool()
+            model = background()
+        assert np.array_equal(model.labels(), in_place.labels()) and model.info == in_place.info
+    assert "in place" not in caplog.text  # computed in the refit process, both times
+
+    mirror.sent = 100  # a copy that does not follow the store: refused in the refit process
+    key = mirror.key
+    model = BackgroundRefit(fit, lambda: x, 1300, 1400, mirror=mirror).result(1400)
+    assert np.array_equal(model.labels(), in_place.labels())
+    assert mirror.key != key and mirror.sent == 0
+    assert "sent, 1300 held" in caplog.text
+
+
+def test_a_clusterer_sends_its_store_ahead_of_its_refits_and_a_snapshot_starts_a_new_copy():
+    import pickle
+
+    n = 1300
+    shapes, colors, actions, _ = separated_situations(n, seed=5)
+    engine = ClusteringEngine(default_configs(full_below=60, model_size=200))
+    for i in range(n):
+        engine.add_situation(f"s{i}", [(shapes[i], colors[i])], actions[i])
+    mirror = engine.modalities["action"]._mirror
+    assert mirror.sent >= (n // 512) * 512
+    copy = pickle.loads(pickle.dumps(engine.modalities["action"]))
+    assert copy._mirror.sent == 0 and copy._mirror.key != mirror.key

@@ -22,6 +22,7 @@ baseline). After every update the clusters are matched to the previous IDs
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from functools import partial
 
@@ -29,7 +30,7 @@ import numpy as np
 
 from .embedding import HISTOGRAM
 from .identities import NOISE, match_ids
-from .refit import BackgroundRefit, FitInfo, Model, fit_model
+from .refit import BackgroundRefit, FitInfo, Model, StoreMirror, fit_model
 
 #: A merge is checked by a fresh refit once the store has grown by this share of ``refit_growth``
 #: since the live model's fit (:meth:`ModalityClusterer._merge_to_confirm`).
@@ -122,6 +123,7 @@ class ModalityClusterer:
         self.fit_info = FitInfo()
         self._model: Model | None = None
         self._pending: BackgroundRefit | None = None
+        self._mirror: StoreMirror | None = None  # the refit process's copy of the store
         self._force_refit = False
         self._labels = np.empty(0, dtype=np.int64)  # the model's labels at the last update
         self._id_of: dict[int, int] = {}  # public ID of each of those labels
@@ -186,16 +188,34 @@ class ModalityClusterer:
         self.fit_info = model.info
         self._force_refit = False
 
+    def _store_mirror(self) -> StoreMirror | None:
+        """The refit process's copy of the store, kept as percepts are stored (None when refits
+        do not run in the background)."""
+        if not self.config.background:
+            return None
+        if getattr(self, "_mirror", None) is None:  # a snapshot from before mirrors has none
+            self._mirror = StoreMirror()
+        if not self._mirror.finalized:  # new, or unpickled with a snapshot
+            weakref.finalize(self, self._mirror.drop)
+            self._mirror.finalized = True
+        return self._mirror
+
+    def _refit(self, swap_at: int) -> BackgroundRefit:
+        return BackgroundRefit(self._fit(), lambda: self.features, self.n, swap_at, self.config.background,
+                               mirror=self._store_mirror())
+
     def _schedule(self) -> None:
         """Start a refit when the store has grown by ``refit_growth`` since the live model's."""
         c = self.config
         if self._pending is None and self.n >= self.fit_info.n * (1.0 + c.refit_growth):
-            swap_at = int(np.ceil(self.n * (1.0 + c.refit_growth * c.refit_lag)))
-            self._pending = BackgroundRefit(self._fit(), lambda: self.features, self.n, swap_at, c.background)
+            self._pending = self._refit(int(np.ceil(self.n * (1.0 + c.refit_growth * c.refit_lag))))
         elif self._pending is not None:
             if self._pending.restored:
-                self._pending.attach(lambda: self.features, c.background)
+                self._pending.attach(lambda: self.features, c.background, self._store_mirror())
             self._pending.stored()
+        mirror = self._store_mirror()
+        if mirror is not None:
+            mirror.sync(self.features)
 
     def _merge_to_confirm(self, previous: np.ndarray, ids: np.ndarray) -> bool:
         """Did this update join clusters that a refit of the store as it stands has not seen? Then
@@ -224,7 +244,7 @@ class ModalityClusterer:
             return False
         if self._pending is not None:
             self._pending.cancel()
-        self._pending = BackgroundRefit(self._fit(), lambda: self.features, self.n, self.n + 1, c.background)
+        self._pending = self._refit(self.n + 1)
         return True
 
     def _extend_ids(self, labels: np.ndarray) -> np.ndarray:

@@ -33,8 +33,10 @@ stray is still embedded and clustered; DBSCAN calls it noise.
 
 **Refits in the background** (:class:`BackgroundRefit`). Above ``full_below``
 percepts a refit is due when the store has grown by ``refit_growth``; it is
-computed in a thread on the percepts stored at that moment, then catches up by
-inserting the percepts stored since, and is swapped in when the store reaches
+computed in one child process on the percepts stored at that moment (the
+process holds its own copy of each store, sent as percepts are stored:
+:class:`StoreMirror`), then catches up by inserting the percepts stored since,
+and is swapped in when the store reaches
 ``swap_at`` (the refit's size plus ``refit_lag`` of the growth interval). The
 worker never waits for it unless the refit is slower than that many arrivals.
 Because the swap point is fixed by the store size, not by the clock, the
@@ -306,6 +308,7 @@ def fit_model(config, x: np.ndarray, previous_clusters: int | None = None,
 # that on a loaded machine the worker's situations take the CPU first. Spawned, not forked.
 _POOL: ProcessPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
+_GENERATION = 0  # pools started so far: a new pool's process holds no mirror (see StoreMirror)
 CHILD_NICENESS = 5
 # Seconds between the refit process's checks that the process it computes for is still there.
 PARENT_POLL = 1.0
@@ -336,9 +339,10 @@ def _child_init(parent: int) -> None:
 
 def refit_pool() -> ProcessPoolExecutor:
     """The process refits run in (spawned on first use, one child)."""
-    global _POOL
+    global _POOL, _GENERATION
     with _POOL_LOCK:
         if _POOL is None:
+            _GENERATION += 1
             _POOL = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
                                         initializer=_child_init, initargs=(os.getpid(),))
         return _POOL
@@ -382,6 +386,140 @@ def shutdown_pool() -> None:
         proc.join(5)
 
 
+def pool_generation() -> int:
+    """How many refit processes this process has started (a new one holds no mirrors)."""
+    with _POOL_LOCK:
+        return _GENERATION
+
+
+# -- the refit process's copy of each store -------------------------------------------------------
+#: Rows a store sends the refit process in one message, as they are stored.
+MIRROR_BATCH = 512
+# In the refit process: store key -> (rows received, grown by doubling; how many).
+_MIRRORS: dict[str, list] = {}
+# Here: keys of stores gone, whose copies the refit process is told to drop at the next message.
+# A garbage-collected store's finalizer only appends to it: one that sent a message itself could
+# run inside a submit of the same thread and wait for the executor's lock forever.
+_DROPPED: list[str] = []
+
+
+class MirrorGap(RuntimeError):
+    """The refit process was sent rows that do not follow the ones it holds of that store."""
+
+
+def _mirror_extend(key: str, start: int, rows: np.ndarray) -> int:
+    """In the refit process: append ``rows`` (k, dim), stored from index ``start`` on, to the copy of
+    store ``key``; returns the rows held."""
+    buf, have = _MIRRORS.get(key, (None, 0))
+    if start != have:
+        raise MirrorGap(f"store {key}: rows from {start} sent, {have} held")
+    need = have + len(rows)
+    if buf is None or need > len(buf):
+        grown = np.empty((max(need, 2 * (0 if buf is None else len(buf)), 64), rows.shape[1]), dtype=rows.dtype)
+        if buf is not None:
+            grown[:have] = buf[:have]
+        buf = grown
+    buf[have:need] = rows
+    _MIRRORS[key] = [buf, need]
+    return need
+
+
+def _mirror_fit(fit: Callable[[np.ndarray], Model], key: str, start: int, rows: np.ndarray, n: int) -> Model:
+    """In the refit process: the last rows of store ``key``, then ``fit`` of its first ``n``."""
+    if len(rows):
+        _mirror_extend(key, start, rows)
+    buf, have = _MIRRORS.get(key, (None, 0))
+    if have < n:
+        raise MirrorGap(f"store {key}: a refit of {n} rows asked, {have} held")
+    return fit(buf[:n])
+
+
+def _mirror_drop(key: str) -> None:
+    _MIRRORS.pop(key, None)
+
+
+class StoreMirror:
+    """The refit process's copy of one append-only store, sent as it grows.
+
+    Sending a refit the whole store at once pickles it in the pool's feeder thread, under the GIL
+    the worker needs: the worker stalled for as long as that took, which grew with the store
+    (19.5-47.5 ms at 9 000-17 736 shape percepts of 308 floats). Instead the store's new rows go to
+    the refit process :data:`MIRROR_BATCH` at a time as they are stored (each message a fraction
+    of a millisecond to pickle), and a refit is sent with only the rows not sent yet. Rows already
+    stored never change, so the copy is the store. A refit process started anew (the old one lost)
+    holds nothing: the next refit sends the store again, in batches. Pickled (an engine snapshot),
+    a mirror starts over with a new key, sending everything again.
+    """
+
+    def __init__(self):
+        import uuid
+
+        self.key = uuid.uuid4().hex
+        self.sent = 0
+        self._generation = -1
+        self.finalized = False  # a finalizer of the store's owner drops the copy (see drop)
+
+    def __getstate__(self) -> dict:
+        return {"key": None}  # not empty: an empty state would skip __setstate__
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__()
+
+    def _pool(self) -> ProcessPoolExecutor:
+        pool = refit_pool()
+        generation = pool_generation()
+        if generation != self._generation:  # a new process: it holds none of this store yet
+            self._generation, self.sent = generation, 0
+        while _DROPPED:
+            pool.submit(_mirror_drop, _DROPPED.pop())
+        return pool
+
+    def sync(self, store: np.ndarray) -> None:
+        """Send the rows of ``store`` (n, dim) not sent yet, in whole batches of
+        :data:`MIRROR_BATCH` (the rest goes with the next refit). A lost refit process is shut
+        down here, so that the next refit starts a new one."""
+        if len(store) - self.sent < MIRROR_BATCH:
+            return
+        try:
+            pool = self._pool()
+            while len(store) - self.sent >= MIRROR_BATCH:
+                end = self.sent + MIRROR_BATCH
+                # a view: the rows it shows are never written again, even once the store has grown
+                pool.submit(_mirror_extend, self.key, self.sent, store[self.sent:end])
+                self.sent = end
+        except BrokenProcessPool as exc:
+            log.warning("refit process lost (%s); the next refit starts a new one", exc)
+            shutdown_pool()
+        except RuntimeError:  # the pool is shutting down (the process exits): nothing to keep
+            pass
+
+    def submit(self, fit: Callable[[np.ndarray], Model], store: np.ndarray, n: int):
+        """``fit`` of the first ``n`` rows of ``store`` in the refit process; its Future.
+
+        Raises BrokenProcessPool or RuntimeError when there is no refit process to be had."""
+        pool = self._pool()
+        while n - self.sent > MIRROR_BATCH:  # a store not sent yet (restored; a new process)
+            end = self.sent + MIRROR_BATCH
+            pool.submit(_mirror_extend, self.key, self.sent, store[self.sent:end])
+            self.sent = end
+        rows = store[self.sent:n]
+        future = pool.submit(_mirror_fit, fit, self.key, self.sent, rows, n)
+        self.sent = max(self.sent, n)
+        return future
+
+    def reset(self) -> None:
+        """Drop the refit process's copy (it is suspect) and start over under a new key: the
+        next refit sends the whole store again."""
+        self.drop()
+        self.__init__()
+
+    def drop(self) -> None:
+        """Have the refit process free its copy (the store is gone), with the next message any
+        store sends it. Safe in a finalizer: it sends nothing itself."""
+        if self.sent:
+            _DROPPED.append(self.key)
+
+
 def _insert(model: Model, x: np.ndarray) -> Model:
     """``model`` with the percepts ``x`` (k, dim) inserted: a returned refit's catch-up, in the
     refit process."""
@@ -415,17 +553,24 @@ class BackgroundRefit:
     hand_back : int
         A model that comes back more than this many percepts behind the store is sent back to
         the refit process with them, to be inserted there (again until it is within this many).
+    mirror : StoreMirror, optional
+        The refit process's copy of the store: the refit is sent only the rows it lacks (None:
+        the first ``n`` rows go with the refit).
     """
 
     def __init__(self, fit: Callable[[np.ndarray], Model], store: Callable[[], np.ndarray], n: int,
-                 swap_at: int, background: bool = True, step: int = 1, hand_back: int = 32):
+                 swap_at: int, background: bool = True, step: int = 1, hand_back: int = 32,
+                 mirror: StoreMirror | None = None):
         self.n, self.swap_at, self.step, self.hand_back = int(n), int(swap_at), int(step), int(hand_back)
-        self._fit, self._store = fit, store
+        self._fit, self._store, self._mirror = fit, store, mirror
         self._model: Model | None = None
         self._future = None
         if background:
             try:
-                self._future = refit_pool().submit(fit, store()[:self.n])
+                if mirror is not None:
+                    self._future = mirror.submit(fit, store(), self.n)
+                else:
+                    self._future = refit_pool().submit(fit, store()[:self.n])
             except (BrokenProcessPool, RuntimeError) as exc:  # no process to be had: in place
                 log.warning("refit of %d percepts in place, no refit process: %s", self.n, exc)
 
@@ -438,7 +583,7 @@ class BackgroundRefit:
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self.step, self.hand_back = state.get("step", 1), state.get("hand_back", 32)
-        self._store = None
+        self._store, self._mirror = None, None
         self._model, self._future = None, None
 
     @property
@@ -446,9 +591,9 @@ class BackgroundRefit:
         """Unpickled from a snapshot: not attached to a store yet (see :meth:`attach`)."""
         return self._store is None
 
-    def attach(self, store, background: bool = True) -> None:
-        """Give a restored refit its store again, and start it."""
-        self.__init__(self._fit, store, self.n, self.swap_at, background, self.step, self.hand_back)
+    def attach(self, store, background: bool = True, mirror: StoreMirror | None = None) -> None:
+        """Give a restored refit its store (and the store's mirror) again, and start it."""
+        self.__init__(self._fit, store, self.n, self.swap_at, background, self.step, self.hand_back, mirror)
 
     def _returned(self, block: bool) -> Model | None:
         """The refit process's model once it is back and caught up to within ``hand_back``
@@ -459,6 +604,12 @@ class BackgroundRefit:
             except BrokenProcessPool as exc:  # the process died (killed, out of memory): in place
                 log.warning("refit process lost (%s): refitting %d percepts in place", exc, self.n)
                 shutdown_pool()
+                self._future = None
+                break
+            except MirrorGap as exc:  # never seen; if it were, the store is sent whole next time
+                log.error("refit of %d percepts in place: %s", self.n, exc)
+                if self._mirror is not None:
+                    self._mirror.reset()
                 self._future = None
                 break
             self._future = None
