@@ -474,6 +474,14 @@ class StoreMirror:
             pool.submit(_mirror_drop, _DROPPED.pop())
         return pool
 
+    def _send_batches(self, pool: ProcessPoolExecutor, store: np.ndarray, upto: int) -> None:
+        """Send whole batches of the rows not sent yet, up to row ``upto``."""
+        while upto - self.sent >= MIRROR_BATCH:
+            end = self.sent + MIRROR_BATCH
+            # a view: the rows it shows are never written again, even once the store has grown
+            pool.submit(_mirror_extend, self.key, self.sent, store[self.sent:end])
+            self.sent = end
+
     def sync(self, store: np.ndarray) -> None:
         """Send the rows of ``store`` (n, dim) not sent yet, in whole batches of
         :data:`MIRROR_BATCH` (the rest goes with the next refit). A lost refit process is shut
@@ -481,12 +489,7 @@ class StoreMirror:
         if len(store) - self.sent < MIRROR_BATCH:
             return
         try:
-            pool = self._pool()
-            while len(store) - self.sent >= MIRROR_BATCH:
-                end = self.sent + MIRROR_BATCH
-                # a view: the rows it shows are never written again, even once the store has grown
-                pool.submit(_mirror_extend, self.key, self.sent, store[self.sent:end])
-                self.sent = end
+            self._send_batches(self._pool(), store, len(store))
         except BrokenProcessPool as exc:
             log.warning("refit process lost (%s); the next refit starts a new one", exc)
             shutdown_pool()
@@ -498,12 +501,8 @@ class StoreMirror:
 
         Raises BrokenProcessPool or RuntimeError when there is no refit process to be had."""
         pool = self._pool()
-        while n - self.sent > MIRROR_BATCH:  # a store not sent yet (restored; a new process)
-            end = self.sent + MIRROR_BATCH
-            pool.submit(_mirror_extend, self.key, self.sent, store[self.sent:end])
-            self.sent = end
-        rows = store[self.sent:n]
-        future = pool.submit(_mirror_fit, fit, self.key, self.sent, rows, n)
+        self._send_batches(pool, store, n)  # all of them for a store not sent yet (restored; a new process)
+        future = pool.submit(_mirror_fit, fit, self.key, self.sent, store[self.sent:n], n)
         self.sent = max(self.sent, n)
         return future
 
