@@ -50,26 +50,24 @@ def run_once(n: int, dim: int, use_mirror: bool, work: float, window: float, rng
     if mirror is not None:
         mirror.sync(store[:size])
         refit.refit_pool().submit(len, b"").result(120)  # the batches are in the refit process
-    before = []
-    for _ in range(200):
+
+    def situation() -> float:
+        """One worker step: a row stored (and sent on, with the mirror), the work; its seconds."""
+        nonlocal size
         t0 = time.perf_counter()
         store[size] = rng.random(dim, dtype=np.float32)
         size += 1
         if mirror is not None:
             mirror.sync(store[:size])
         step(rng, work)
-        before.append(time.perf_counter() - t0)
+        return time.perf_counter() - t0
+
+    before = [situation() for _ in range(200)]
     pending = refit.BackgroundRefit(np.shape, lambda: store[:size], size, size + 10**6, mirror=mirror)
     after = []
     t_window = time.perf_counter() + window
     while time.perf_counter() < t_window:
-        t0 = time.perf_counter()
-        store[size] = rng.random(dim, dtype=np.float32)
-        size += 1
-        if mirror is not None:
-            mirror.sync(store[:size])
-        step(rng, work)
-        after.append(time.perf_counter() - t0)
+        after.append(situation())
     pending._future.result(120)
     if mirror is not None:
         mirror.drop()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import Counter
 
 import numpy as np
 
@@ -53,7 +54,6 @@ class StackView:
         self._starts: dict[str, float] = {}  # first sample time of each situation's action
         self._words: dict[str, str] = {}  # percept -> grounded word
         self._heard: set[str] = set()  # situations whose utterance was seen
-        self._chunk_counts: dict[str, int] = {}  # situation -> joint chunks shown
         self._learned = -1  # the most situations a lexicon seen had learned
         self._expected: dict[str, tuple[bool, int]] = {}  # situation -> (a cloud, joint chunks) due
         self._learned_due = 0
@@ -114,7 +114,6 @@ class StackView:
             if chunk in self._chunks or not len(t):
                 return
             self._chunks.add(chunk)
-            self._chunk_counts[msg.situation] = self._chunk_counts.get(msg.situation, 0) + 1
             self._at(msg.situation)
             start = self._starts.setdefault(msg.situation, float(t[0]))
             times = rr.TimeColumn("action_time", duration=t - start)
@@ -213,11 +212,12 @@ class StackView:
         """
         with self._lock:
             out = []
+            shown = Counter(chunk[0] for chunk in self._chunks)  # joint chunks shown per situation
             for sid, (cloud, chunks) in self._expected.items():
                 parts = [name for name, due, seen in (("utterance", True, sid in self._heard),
                                                       ("cloud", cloud, sid in self._objects),
                                                       ("clusters", True, sid in self._percepts)) if due and not seen]
-                got = self._chunk_counts.get(sid, 0)
+                got = shown[sid]
                 if got < chunks:
                     parts.append(f"{got} of {chunks} joint chunks")
                 if parts:

@@ -207,13 +207,13 @@ class ModalityClusterer:
     def _schedule(self) -> None:
         """Start a refit when the store has grown by ``refit_growth`` since the live model's."""
         c = self.config
+        mirror = self._store_mirror()
         if self._pending is None and self.n >= self.fit_info.n * (1.0 + c.refit_growth):
             self._pending = self._refit(int(np.ceil(self.n * (1.0 + c.refit_growth * c.refit_lag))))
         elif self._pending is not None:
             if self._pending.restored:
-                self._pending.attach(lambda: self.features, c.background, self._store_mirror())
+                self._pending.attach(lambda: self.features, c.background, mirror)
             self._pending.stored()
-        mirror = self._store_mirror()
         if mirror is not None:
             mirror.sync(self.features)
 
