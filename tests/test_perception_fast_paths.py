@@ -147,7 +147,7 @@ def test_kernel_nearest_pixels_is_the_first_nearest_pair():
         pb = rng.integers(40, 140, size=(int(rng.integers(1, 120)), 2)).astype(np.float64)
         candidates = np.flatnonzero(rng.random(len(pa)) < 0.7)
         bound = float(rng.uniform(5, 60))
-        got = nearest_pixels(pa, candidates, pb, pb.min(axis=0), pb.max(axis=0), bound)
+        got = nearest_pixels(pa[candidates], pb, pb.min(axis=0), pb.max(axis=0), bound)
         # Integer pixels tie often: the first candidate of the least distance, its first pixel.
         d = np.sqrt(((pa[candidates][:, None, :] - pb[None, :, :]) ** 2).sum(axis=2)) if len(candidates) else np.zeros((0, 1))
         d[d >= bound] = np.inf

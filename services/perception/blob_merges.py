@@ -169,11 +169,10 @@ def merge_occluded_parts(ranges: np.ndarray, labels: np.ndarray, config: Segment
     joined = []
     for a in range(n):
         pa = outline[a]
-        every = np.arange(len(pa))
         for b in np.flatnonzero(near[a, a + 1:]) + a + 1:
             # The kernel skips the pixels of a whose distance to b's box is no less than the
             # nearest pair found so far (at first the gap): they cannot be nearer.
-            m, j, dist = kernels.nearest_pixels(pa, every, outline[b], lo[b], hi[b], float(config.merge_gap_pixels))
+            m, j, dist = kernels.nearest_pixels(pa, outline[b], lo[b], hi[b], float(config.merge_gap_pixels))
             if m < 0 or dist < 2:
                 continue  # too far apart, or touching (then the crease test split them on purpose)
             p0, p1 = pa[m].astype(int), outline[b][j].astype(int)

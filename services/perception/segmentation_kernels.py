@@ -210,20 +210,19 @@ def normals_and_creases(grid, viewpoint, smoothing, step, offset, cos_limit, ste
 
 
 @kernel
-def nearest_pixels(pa, candidates, pb, lo, hi, bound):
+def nearest_pixels(pa, pb, lo, hi, bound):
     """The nearest pair of pixels between two blobs, or none within ``bound``.
 
-    ``pa`` (k, 2) and ``pb`` (l, 2) float64 pixel coordinates (row, column); ``candidates``
-    (c,) the rows of ``pa`` to try, in order; ``lo``, ``hi`` (2,) the box of ``pb``. For each
-    candidate its nearest pixel of ``pb`` (the first of equally near ones) closer than ``bound``;
-    of the candidates the first nearest. A candidate whose distance to the box is no less than
-    the nearest found so far cannot come before it and is skipped. Returns (position in
-    ``candidates``, row of ``pb``, distance), (-1, -1, inf) when no pair is closer than ``bound``.
+    ``pa`` (k, 2) and ``pb`` (l, 2) float64 pixel coordinates (row, column); ``lo``, ``hi`` (2,)
+    the box of ``pb``. For each pixel of ``pa``, in order, its nearest pixel of ``pb`` (the first
+    of equally near ones) closer than ``bound``; of those the first nearest. A pixel of ``pa``
+    whose distance to the box is no less than the nearest found so far cannot come before it and
+    is skipped. Returns (row of ``pa``, row of ``pb``, distance), (-1, -1, inf) when no pair is
+    closer than ``bound``.
     """
     best2 = bound * bound
     best_i, best_j = -1, -1
-    for t in range(len(candidates)):
-        i = candidates[t]
+    for i in range(pa.shape[0]):
         r, c = pa[i, 0], pa[i, 1]
         offr = max(0.0, max(lo[0] - r, r - hi[0]))
         offc = max(0.0, max(lo[1] - c, c - hi[1]))
@@ -233,7 +232,7 @@ def nearest_pixels(pa, candidates, pb, lo, hi, bound):
             dr, dc = r - pb[j, 0], c - pb[j, 1]
             d2 = dr * dr + dc * dc
             if d2 < best2:
-                best2, best_i, best_j = d2, t, j
+                best2, best_i, best_j = d2, i, j
     if best_i < 0:
         return -1, -1, np.inf
     return best_i, best_j, np.sqrt(best2)
